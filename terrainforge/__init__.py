@@ -1,0 +1,3 @@
+"""terrainforge: reconstruct the support geometry a G1 motion implies, from contact evidence alone."""
+
+__version__ = "0.1.0"
