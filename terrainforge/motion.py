@@ -47,3 +47,152 @@ class Motion:
     @property
     def duration(self) -> float:
         return self.num_frames / self.fps
+
+
+# --------------------------------------------------------------------------------------------
+# Joint limits, validation, quaternion hygiene and resampling
+# --------------------------------------------------------------------------------------------
+
+# Position limits (rad) of the G1 29-DoF joints in `G1_JOINT_NAMES` order, as in the mjlab 1.6.0
+# `g1.xml` (`g1_29dof_rev_1_0`). Used only to tell radians from degrees, never to clip.
+G1_JOINT_LIMITS: np.ndarray = np.array([
+    (-2.5307, 2.8798), (-0.5236, 2.9671), (-2.7576, 2.7576),
+    (-0.0873, 2.8798), (-0.8727, 0.5236), (-0.2618, 0.2618),
+    (-2.5307, 2.8798), (-2.9671, 0.5236), (-2.7576, 2.7576),
+    (-0.0873, 2.8798), (-0.8727, 0.5236), (-0.2618, 0.2618),
+    (-2.618, 2.618), (-0.52, 0.52), (-0.52, 0.52),
+    (-3.0892, 2.6704), (-1.5882, 2.2515), (-2.618, 2.618),
+    (-1.0472, 2.0944), (-1.9722, 1.9722), (-1.6144, 1.6144), (-1.6144, 1.6144),
+    (-3.0892, 2.6704), (-2.2515, 1.5882), (-2.618, 2.618),
+    (-1.0472, 2.0944), (-1.9722, 1.9722), (-1.6144, 1.6144), (-1.6144, 1.6144),
+], dtype=np.float64)
+
+MIN_FRAMES = 3
+"""Fewest frames a clip may have."""
+QUAT_NORM_TOL = 0.01
+"""Largest accepted | |q| - 1 | of a root quaternion before it is normalised."""
+JOINT_LIMIT_MARGIN = 0.35
+"""Radians beyond a joint's range that still count as plausible (retargeting overshoot)."""
+JOINT_OUT_OF_RANGE_FRACTION = 0.02
+"""Largest fraction of joint values allowed beyond range + margin before the clip is refused."""
+MAX_ROOT_HEIGHT = 3.0
+"""Median root height (m) above which a clip is refused (e.g. centimetres given as metres)."""
+
+
+def _err(source: object, what: str, expected: str) -> MotionError:
+    """A one-line MotionError: '<source>: <what is wrong> (<what was expected>)'."""
+    text = f"{source}: {what} ({expected})"
+    return MotionError(" ".join(text.split()))
+
+
+def validate_motion(qpos: np.ndarray, source: object = "") -> np.ndarray:
+    """Check a raw `(T, 36)` qpos (root xyz m, quat w x y z, 29 joints rad) before any cleanup.
+
+    Refuses (MotionError naming `source`, the frame and the problem): wrong shape, fewer than
+    `MIN_FRAMES` frames, non-finite values, root quaternions whose norm is not near 1, joint
+    angles that look like degrees, root heights that look like centimetres. Nothing is clipped.
+    Returns the array as float64 (values unchanged).
+    """
+    try:
+        q = np.asarray(qpos, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise _err(source, f"qpos is not numeric ({type(exc).__name__})", "a (T, 36) float array") from None
+    if q.ndim != 2 or q.shape[1] != QPOS_DIM:
+        raise _err(source, f"qpos has shape {tuple(q.shape)}",
+                   f"(T, {QPOS_DIM}): root xyz, root quat w x y z, {NUM_JOINTS} joints")
+    if q.shape[0] < MIN_FRAMES:
+        raise _err(source, f"only {q.shape[0]} frame(s)", f"at least {MIN_FRAMES} frames")
+    finite = np.isfinite(q)
+    if not finite.all():
+        bad_row, bad_col = np.argwhere(~finite)[0]
+        raise _err(source, f"non-finite value {q[bad_row, bad_col]} in frame {bad_row} column {bad_col}",
+                   "finite numbers in every frame")
+    norms = np.linalg.norm(q[:, 3:7], axis=1)
+    bad = np.flatnonzero(np.abs(norms - 1.0) > QUAT_NORM_TOL)
+    if bad.size:
+        i = int(bad[0])
+        raise _err(source, f"root quaternion norm {norms[i]:.4g} in frame {i} "
+                   f"({bad.size} frame(s) off)", f"unit quaternions, |norm - 1| <= {QUAT_NORM_TOL}")
+    joints = q[:, 7:]
+    big = np.argwhere(np.abs(joints) > 2.0 * np.pi)
+    if big.size:
+        r, c = big[0]
+        raise _err(source, f"joint angle {joints[r, c]:.4g} for {G1_JOINT_NAMES[c]} in frame {r} "
+                   "exceeds 2*pi: looks like degrees", "joint angles in radians")
+    lo, hi = G1_JOINT_LIMITS[:, 0], G1_JOINT_LIMITS[:, 1]
+    beyond = np.maximum(lo - joints, joints - hi) > JOINT_LIMIT_MARGIN
+    frac = float(beyond.mean())
+    if frac > JOINT_OUT_OF_RANGE_FRACTION:
+        worst = int(np.argmax(beyond.sum(axis=0)))
+        first = int(np.flatnonzero(beyond[:, worst])[0])
+        raise _err(source, f"{frac:.0%} of joint angles lie far outside the G1 ranges "
+                   f"(worst {G1_JOINT_NAMES[worst]}, {joints[first, worst]:.4g} in frame {first}): "
+                   "looks like degrees or a wrong joint order",
+                   f"radians in G1 order, within the joint ranges +/- {JOINT_LIMIT_MARGIN} rad")
+    z = float(np.median(q[:, 2]))
+    if z > MAX_ROOT_HEIGHT:
+        hint = ": looks like centimetres" if 30.0 <= z <= 300.0 else ""
+        raise _err(source, f"median root height {z:.4g} m{hint}",
+                   f"metres, a G1 pelvis height below {MAX_ROOT_HEIGHT} m")
+    return q
+
+
+def normalize_quats(quat_wxyz: np.ndarray) -> np.ndarray:
+    """Unit quaternions (T, 4) w x y z, sign-continuous (q_t . q_{t-1} >= 0), first with w >= 0."""
+    q = np.array(quat_wxyz, dtype=np.float64, copy=True)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    if q.shape[0] == 0:
+        return q
+    flips = np.ones(q.shape[0])
+    dots = np.einsum("ij,ij->i", q[1:], q[:-1])
+    flips[1:] = np.where(dots < 0.0, -1.0, 1.0)
+    flips = np.cumprod(flips)
+    if q[0, 0] < 0.0:
+        flips = -flips
+    return q * flips[:, None]
+
+
+def clean_qpos(qpos: np.ndarray) -> np.ndarray:
+    """A copy of `qpos` with root quaternions normalised and sign-continuous."""
+    q = np.array(qpos, dtype=np.float64, copy=True)
+    q[:, 3:7] = normalize_quats(q[:, 3:7])
+    return q
+
+
+def resample(qpos: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS) -> np.ndarray:
+    """Resample a `(T, 36)` qpos from `src_fps` to `dst_fps`.
+
+    The output frames sit at t = k / dst_fps for every k with t <= (T - 1) / src_fps (the last
+    source frame's time), so the clip keeps its duration. Root position and joints are
+    interpolated linearly; the root rotation by slerp (short arc). Quaternions come back unit
+    length and sign-continuous.
+    """
+    from scipy.spatial.transform import Rotation, Slerp
+
+    q = np.asarray(qpos, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != QPOS_DIM:
+        raise ValueError(f"qpos must be (T, {QPOS_DIM}), got {q.shape}")
+    if not (src_fps > 0 and dst_fps > 0):
+        raise ValueError(f"fps must be positive, got {src_fps} -> {dst_fps}")
+    n = q.shape[0]
+    if n == 0:
+        return q.copy()
+    if n == 1 or float(src_fps) == float(dst_fps):
+        return clean_qpos(q)
+    t_src = np.arange(n) / float(src_fps)
+    duration = t_src[-1]
+    m = int(np.floor(duration * dst_fps + 1e-9)) + 1
+    t_dst = np.arange(m) / float(dst_fps)
+    t_dst = np.minimum(t_dst, duration)
+
+    # Linear interpolation of every column, vectorised.
+    pos = t_dst * src_fps
+    i0 = np.clip(np.floor(pos).astype(np.int64), 0, n - 2)
+    frac = (pos - i0)[:, None]
+    out = q[i0] * (1.0 - frac) + q[i0 + 1] * frac
+
+    quat = normalize_quats(q[:, 3:7])
+    rots = Rotation.from_quat(quat[:, [1, 2, 3, 0]])  # scipy wants x y z w
+    xyzw = Slerp(t_src, rots)(t_dst).as_quat()
+    out[:, 3:7] = normalize_quats(xyzw[:, [3, 0, 1, 2]])
+    return out
