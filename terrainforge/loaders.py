@@ -87,7 +87,7 @@ def _sidecar_fps(path: Path) -> float | None:
             try:
                 meta = json.loads(side.read_text(encoding="utf-8"))
             except (OSError, ValueError) as exc:
-                raise _err(path, f"sidecar {side.name} unreadable ({_first_line(exc)})",
+                raise _err(path, f"sidecar {side.name} unreadable: {_first_line(exc)}",
                            'a JSON object like {"fps": 30}') from None
             if not isinstance(meta, dict) or "fps" not in meta:
                 raise _err(path, f"sidecar {side.name} has no 'fps'", 'a JSON object like {"fps": 30}')
@@ -115,7 +115,7 @@ def _read_text(path: Path) -> str:
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise _err(path, f"cannot read file ({_first_line(exc)})", "a readable file") from None
+        raise _err(path, f"cannot read file: {_first_line(exc)}", "a readable file") from None
     if data[:4] == b"PK\x03\x04":
         raise _err(path, "file is a zip/npz archive, not text", "a comma-separated text file")
     try:
@@ -164,7 +164,7 @@ def _load_unitree_csv(path: Path, fps: float | None) -> tuple[np.ndarray, float]
     rows = _split_rows(path, _read_text(path))
     lineno, first = rows[0]
     if _looks_like_header(first):
-        raise _err(path, f"line {lineno} is a header ({','.join(first[:3])},...)",
+        raise _err(path, f"line {lineno} is a header: {','.join(first[:3])},...",
                    f"{QPOS_DIM} numeric columns a row, no header ({_UNITREE_LAYOUT})")
     data = _parse_numeric(path, rows, QPOS_DIM, _UNITREE_LAYOUT)
     qpos = data.copy()
@@ -222,7 +222,7 @@ def _load_bones_seed_csv(path: Path, fps: float | None) -> tuple[np.ndarray, flo
         bad = np.argwhere(~np.isfinite(block))
         if bad.size:
             r = int(bad[0, 0])
-            raise _err(path, f"non-finite {what} value on line {body[r][0]} (frame {r})",
+            raise _err(path, f"non-finite {what} value on line {body[r][0]}, frame {r}",
                        "finite numbers in every frame")
     n = data.shape[0]
     # Unit sanity on the raw file: it promises centimetres and degrees.
@@ -261,9 +261,9 @@ def _open_npz(path: Path) -> dict[str, np.ndarray]:
     except MotionError:
         raise
     except (zipfile.BadZipFile, EOFError) as exc:
-        raise _err(path, f"not a readable npz archive ({_first_line(exc)})", "a NumPy .npz file") from None
+        raise _err(path, f"not a readable npz archive: {_first_line(exc)}", "a NumPy .npz file") from None
     except (OSError, ValueError) as exc:
-        raise _err(path, f"cannot read npz ({_first_line(exc)})", "a NumPy .npz file") from None
+        raise _err(path, f"cannot read npz: {_first_line(exc)}", "a NumPy .npz file") from None
 
 
 def _npz_fps(path: Path, d: dict[str, np.ndarray], fps: float | None, keys_hint: str) -> float:
@@ -282,7 +282,7 @@ def _load_qpos_npz(path: Path, fps: float | None) -> tuple[np.ndarray, float]:
     elif "joint_pos" in d:
         key = "joint_pos"
     else:
-        raise _err(path, f"npz lacks 'qpos'/'joint_pos' (has {', '.join(sorted(d)) or 'no keys'})", hint)
+        raise _err(path, f"npz lacks 'qpos'/'joint_pos'; has {', '.join(sorted(d)) or 'no keys'}", hint)
     arr = d[key]
     if arr.ndim != 2 or arr.shape[1] != QPOS_DIM or not np.issubdtype(arr.dtype, np.number):
         raise _err(path, f"key {key!r} has shape {arr.shape} dtype {arr.dtype}", hint)
@@ -354,7 +354,7 @@ def _unpickle(path: Path) -> Any:
     try:
         data = path.read_bytes()
     except OSError as exc:
-        raise _err(path, f"cannot read file ({_first_line(exc)})", "a readable file") from None
+        raise _err(path, f"cannot read file: {_first_line(exc)}", "a readable file") from None
     if not data:
         raise _err(path, "empty file", "a pickle of a dict with fps, root_pos, root_rot, dof_pos")
     if data[:2] in (b"\x78\x9c", b"\x78\x01", b"\x78\xda") or data[:3] == b"\x1f\x8b\x08":
@@ -366,14 +366,14 @@ def _unpickle(path: Path) -> Any:
         what = str(exc)
         if "." in what and " " not in what:
             if what.startswith("joblib."):
-                raise _err(path, f"joblib pickle (needs {what})",
+                raise _err(path, f"joblib pickle, needs {what}",
                            "a plain pickle; joblib (PHC/ASAP) files are not supported") from None
             raise _err(path, f"unsafe pickle refused: it asks for {what}",
                        "only numpy arrays/scalars and builtin containers") from None
-        raise _err(path, f"not a valid pickle ({what.splitlines()[0] if what else 'UnpicklingError'})",
+        raise _err(path, f"not a valid pickle: {what.splitlines()[0] if what else 'UnpicklingError'}",
                    "a pickle of a dict with fps, root_pos, root_rot, dof_pos") from None
     except Exception as exc:  # truncated or corrupt streams raise many types
-        raise _err(path, f"not a valid pickle ({_first_line(exc)})",
+        raise _err(path, f"not a valid pickle: {_first_line(exc)}",
                    "a pickle of a dict with fps, root_pos, root_rot, dof_pos") from None
 
 
@@ -385,7 +385,7 @@ def _load_gmr_pkl(path: Path, fps: float | None) -> tuple[np.ndarray, float]:
     missing = [k for k in ("root_pos", "root_rot", "dof_pos") if k not in obj]
     if missing:
         keys = ", ".join(str(k) for k in list(obj)[:5])
-        raise _err(path, f"pickle lacks {', '.join(missing)} (has {keys or 'no keys'})", hint)
+        raise _err(path, f"pickle lacks {', '.join(missing)}; has {keys or 'no keys'}", hint)
     try:
         rp = np.asarray(obj["root_pos"], dtype=np.float64)
         rr = np.asarray(obj["root_rot"], dtype=np.float64)
@@ -428,7 +428,7 @@ def _first_nonblank_line(path: Path) -> str:
         with open(path, "rb") as fh:
             head = fh.read(1 << 16)
     except OSError as exc:
-        raise _err(path, f"cannot read file ({_first_line(exc)})", "a readable file") from None
+        raise _err(path, f"cannot read file: {_first_line(exc)}", "a readable file") from None
     if head[:4] == b"PK\x03\x04":
         raise _err(path, "file is a zip/npz archive, not text", "a comma-separated text file")
     for line in head.decode("utf-8-sig", errors="replace").splitlines():
@@ -450,7 +450,7 @@ def detect_format(path: str | Path) -> str:
             return "unitree_csv"
         if is_bones_seed_header(fields):
             return "bones_seed_csv"
-        raise _err(p, f"CSV header not recognised ({','.join(fields[:4])},...)",
+        raise _err(p, f"CSV header not recognised: {','.join(fields[:4])},...",
                    "no header (Unitree/LAFAN1 CSV) or a BONES-SEED header with root_translateX...")
     if ext in _NPZ_EXT:
         d = _open_npz(p)
@@ -460,7 +460,7 @@ def detect_format(path: str | Path) -> str:
         if jp is not None and jp.ndim == 2 and jp.shape[1] == NUM_JOINTS and "body_pos_w" in d:
             return "beyondmimic_npz"
         shape = f"joint_pos {jp.shape}" if jp is not None else "no joint_pos"
-        raise _err(p, f"npz layout not recognised (keys {', '.join(sorted(d)) or 'none'}; {shape})",
+        raise _err(p, f"npz layout not recognised: keys {', '.join(sorted(d)) or 'none'}; {shape}",
                    "'qpos'/'joint_pos' (T, 36), or BeyondMimic 'joint_pos' (T, 29) + 'body_pos_w'")
     if ext in _PKL_EXT:
         return "gmr_pkl"

@@ -96,7 +96,7 @@ def validate_motion(qpos: np.ndarray, source: object = "") -> np.ndarray:
     try:
         q = np.asarray(qpos, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise _err(source, f"qpos is not numeric ({type(exc).__name__})", "a (T, 36) float array") from None
+        raise _err(source, f"qpos is not numeric: {type(exc).__name__}", "a (T, 36) float array") from None
     if q.ndim != 2 or q.shape[1] != QPOS_DIM:
         raise _err(source, f"qpos has shape {tuple(q.shape)}",
                    f"(T, {QPOS_DIM}): root xyz, root quat w x y z, {NUM_JOINTS} joints")
@@ -112,7 +112,7 @@ def validate_motion(qpos: np.ndarray, source: object = "") -> np.ndarray:
     if bad.size:
         i = int(bad[0])
         raise _err(source, f"root quaternion norm {norms[i]:.4g} in frame {i} "
-                   f"({bad.size} frame(s) off)", f"unit quaternions, |norm - 1| <= {QUAT_NORM_TOL}")
+                   f"; {bad.size} frame(s) off", f"unit quaternions, |norm - 1| <= {QUAT_NORM_TOL}")
     joints = q[:, 7:]
     big = np.argwhere(np.abs(joints) > 2.0 * np.pi)
     if big.size:
@@ -126,7 +126,7 @@ def validate_motion(qpos: np.ndarray, source: object = "") -> np.ndarray:
         worst = int(np.argmax(beyond.sum(axis=0)))
         first = int(np.flatnonzero(beyond[:, worst])[0])
         raise _err(source, f"{frac:.0%} of joint angles lie far outside the G1 ranges "
-                   f"(worst {G1_JOINT_NAMES[worst]}, {joints[first, worst]:.4g} in frame {first}): "
+                   f"; worst {G1_JOINT_NAMES[worst]} = {joints[first, worst]:.4g} in frame {first}: "
                    "looks like degrees or a wrong joint order",
                    f"radians in G1 order, within the joint ranges +/- {JOINT_LIMIT_MARGIN} rad")
     z = float(np.median(q[:, 2]))
