@@ -336,6 +336,10 @@ _SAFE_GLOBALS: frozenset[tuple[str, str]] = frozenset({
 })
 
 
+class _RefusedGlobal(pickle.UnpicklingError):
+    """A pickle asked for a global outside the allow-list; the message is 'module.name'."""
+
+
 class _RestrictedUnpickler(pickle.Unpickler):
     """Unpickler that resolves only numpy arrays/scalars and builtin containers."""
 
@@ -347,7 +351,7 @@ class _RestrictedUnpickler(pickle.Unpickler):
             obj = super().find_class(module, name)
             if isinstance(obj, type) and issubclass(obj, np.dtype):
                 return obj
-        raise pickle.UnpicklingError(f"{module}.{name}")
+        raise _RefusedGlobal(f"{module}.{name}")
 
 
 def _unpickle(path: Path) -> Any:
@@ -357,19 +361,21 @@ def _unpickle(path: Path) -> Any:
         raise _err(path, f"cannot read file: {_first_line(exc)}", "a readable file") from None
     if not data:
         raise _err(path, "empty file", "a pickle of a dict with fps, root_pos, root_rot, dof_pos")
-    if data[:2] in (b"\x78\x9c", b"\x78\x01", b"\x78\xda") or data[:3] == b"\x1f\x8b\x08":
-        raise _err(path, "compressed (joblib/zlib/gzip) pickle",
+    zlib_header = len(data) > 1 and data[0] == 0x78 and ((data[0] << 8) | data[1]) % 31 == 0
+    if zlib_header or data[:3] in (b"\x1f\x8b\x08", b"BZh") or data[:6] == b"\xfd7zXZ\x00":
+        raise _err(path, "compressed pickle: joblib/zlib/gzip",
                    "a plain uncompressed pickle; joblib (PHC/ASAP) files are not supported")
     try:
         return _RestrictedUnpickler(io.BytesIO(data)).load()
+    except _RefusedGlobal as exc:
+        what = str(exc)
+        if what.startswith("joblib."):
+            raise _err(path, f"joblib pickle, needs {what}",
+                       "a plain pickle; joblib (PHC/ASAP) files are not supported") from None
+        raise _err(path, f"unsafe pickle refused: it asks for {what}",
+                   "only numpy arrays/scalars and builtin containers") from None
     except pickle.UnpicklingError as exc:
         what = str(exc)
-        if "." in what and " " not in what:
-            if what.startswith("joblib."):
-                raise _err(path, f"joblib pickle, needs {what}",
-                           "a plain pickle; joblib (PHC/ASAP) files are not supported") from None
-            raise _err(path, f"unsafe pickle refused: it asks for {what}",
-                       "only numpy arrays/scalars and builtin containers") from None
         raise _err(path, f"not a valid pickle: {what.splitlines()[0] if what else 'UnpicklingError'}",
                    "a pickle of a dict with fps, root_pos, root_rot, dof_pos") from None
     except Exception as exc:  # truncated or corrupt streams raise many types
