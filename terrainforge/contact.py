@@ -1,0 +1,157 @@
+"""Stage 3, contact: Savitzky-Golay smoothing and a per-sample contact state machine.
+
+A sample starts a contact when its normal and tangential speeds are both low and a sharp
+deceleration along its outward normal happened within the last `decel_window` seconds (support
+stops a body abruptly; a hand pausing mid-air slows down gently). The contact ends when the
+sample moves more than `max_displacement` from where the contact started, or slides faster than
+`slide_speed`. At the first frame the lowest samples, if still, are in contact already: something
+holds the robot up before the clip starts.
+
+Each contact becomes one point of the cloud: mean position and outward normal over its span.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import maximum_filter1d
+from scipy.signal import savgol_filter
+
+from terrainforge.replay import Replay
+
+
+@dataclass(frozen=True)
+class ContactParams:
+    """smoothing_window: Savitzky-Golay window (s); polyorder: its polynomial order.
+    still_normal_speed / still_tangent_speed: speeds (m/s) below which a sample counts as still.
+    decel: normal deceleration (m/s^2) that marks an impact; decel_window: how recent it must be (s).
+    max_displacement: drift (m) from the contact's start that ends it; slide_speed (m/s) likewise.
+    min_duration: shortest contact kept (s).
+    initial_band: at frame 0, samples this close (m) to the lowest sample are already in contact.
+    chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
+
+    smoothing_window: float = 0.14
+    polyorder: int = 2
+    still_normal_speed: float = 0.06
+    still_tangent_speed: float = 0.06
+    decel: float = 2.0
+    decel_window: float = 0.2
+    max_displacement: float = 0.03
+    slide_speed: float = 0.15
+    min_duration: float = 0.15
+    initial_band: float = 0.02
+    chunk: int = 256
+
+
+@dataclass(frozen=True)
+class Contacts:
+    """The contact point cloud: one row per contact."""
+
+    position: np.ndarray     # (P, 3) mean world position over the span
+    normal: np.ndarray       # (P, 3) mean outward normal of the robot surface (support normal is -normal)
+    link: np.ndarray         # (P,) index into link_names
+    sample: np.ndarray       # (P,) surface sample index
+    first_frame: np.ndarray  # (P,)
+    last_frame: np.ndarray   # (P,) inclusive
+    link_names: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return int(self.position.shape[0])
+
+    def subset(self, mask: np.ndarray) -> "Contacts":
+        return Contacts(self.position[mask], self.normal[mask], self.link[mask], self.sample[mask],
+                        self.first_frame[mask], self.last_frame[mask], self.link_names)
+
+
+def empty_contacts(link_names: tuple[str, ...]) -> Contacts:
+    z3, z = np.zeros((0, 3)), np.zeros(0, dtype=int)
+    return Contacts(z3, z3, z, z, z, z, link_names)
+
+
+def odd_window(seconds: float, fps: float, polyorder: int, num_frames: int) -> int:
+    window = max(polyorder + 2, int(round(seconds * fps)) | 1)
+    window = window if window % 2 else window + 1
+    limit = num_frames if num_frames % 2 else num_frames - 1
+    return min(window, limit)
+
+
+def kinematics(pos: np.ndarray, fps: float, params: ContactParams):
+    """Smoothed position, velocity and acceleration along axis 0."""
+    window = odd_window(params.smoothing_window, fps, params.polyorder, pos.shape[0])
+    order = min(params.polyorder, window - 1)
+    dt = 1.0 / fps
+    smooth = savgol_filter(pos, window, order, axis=0)
+    vel = savgol_filter(pos, window, order, deriv=1, delta=dt, axis=0)
+    acc = savgol_filter(pos, window, max(order, 2) if window > 2 else order, deriv=2, delta=dt, axis=0)
+    return smooth, vel, acc
+
+
+def contact_onsets(vel: np.ndarray, acc: np.ndarray, nrm: np.ndarray, fps: float,
+                   params: ContactParams) -> tuple[np.ndarray, np.ndarray]:
+    """(start allowed, tangential speed), both (T, K): still now, and an impact in the recent past."""
+    v_n = np.einsum("tki,tki->tk", vel, nrm)
+    a_n = np.einsum("tki,tki->tk", acc, nrm)
+    v_t = np.linalg.norm(vel - v_n[..., None] * nrm, axis=-1)
+    still = (np.abs(v_n) < params.still_normal_speed) & (v_t < params.still_tangent_speed)
+    width = max(1, int(round(params.decel_window * fps)))
+    # maximum over [t - width + 1, t]: a trailing window
+    impact = maximum_filter1d(-a_n, size=width, axis=0, origin=(width - 1) // 2, mode="nearest")
+    return still & (impact > params.decel), v_t
+
+
+def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
+                      params: ContactParams) -> list[tuple[int, int, int]]:
+    """Contact spans (sample column, first frame, last frame) from per-frame start and end tests."""
+    T, K = start_ok.shape
+    active = np.zeros(K, bool)
+    began = np.zeros(K, int)
+    anchor = np.zeros((K, 3))
+    spans: list[tuple[int, int, int]] = []
+    max_d2 = params.max_displacement ** 2
+    for t in range(T):
+        if active.any():
+            drift = np.sum((smooth[t] - anchor) ** 2, axis=1)
+            ending = active & ((drift > max_d2) | (v_t[t] > params.slide_speed))
+            for k in np.flatnonzero(ending):
+                spans.append((k, began[k], t - 1))
+            active &= ~ending
+        starting = ~active & start_ok[t]
+        if starting.any():
+            active |= starting
+            began[starting] = t
+            anchor[starting] = smooth[t, starting]
+    for k in np.flatnonzero(active):
+        spans.append((k, began[k], T - 1))
+    return spans
+
+
+def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> Contacts:
+    """The contact point cloud of a replayed clip."""
+    T, S, fps = replay.num_frames, replay.num_samples, replay.fps
+    if T < 3:
+        return empty_contacts(replay.link_names)
+    lowest = replay.samples_at(0)[:, 2].min()
+    min_frames = int(np.ceil(params.min_duration * fps))
+    rows = []
+    for lo in range(0, S, params.chunk):
+        index = np.arange(lo, min(S, lo + params.chunk))
+        pos, nrm = replay.samples(index)
+        smooth, vel, acc = kinematics(pos, fps, params)
+        start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params)
+        supporting = pos[0, :, 2] < lowest + params.initial_band
+        start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)
+        for k, a, b in run_state_machine(smooth, start_ok, v_t, params):
+            if b - a + 1 < min_frames:
+                continue
+            n = nrm[a:b + 1, k].mean(axis=0)
+            rows.append((smooth[a:b + 1, k].mean(axis=0), n / max(np.linalg.norm(n), 1e-9),
+                         replay.sample_link[index[k]], index[k], a, b))
+    if not rows:
+        return empty_contacts(replay.link_names)
+    rows.sort(key=lambda r: (r[3], r[4]))  # by sample, then start: independent of chunking
+    return Contacts(
+        position=np.array([r[0] for r in rows]), normal=np.array([r[1] for r in rows]),
+        link=np.array([r[2] for r in rows], int), sample=np.array([r[3] for r in rows], int),
+        first_frame=np.array([r[4] for r in rows], int), last_frame=np.array([r[5] for r in rows], int),
+        link_names=replay.link_names)

@@ -1,0 +1,127 @@
+"""Stage 5, penetration: discard contact candidates that the motion itself contradicts.
+
+Two tests, both against the robot's collision proxies at every replay frame:
+- the contact point may not lie inside the robot (deeper than `margin`), except in the link that
+  made the contact, during that contact;
+- the solid it implies may not be entered: probe points just beyond the contact surface (along
+  the robot's outward normal, where the support's material would be) may never lie inside the
+  robot. A shin that pauses mid-stride and then swings forward through the space in front of it,
+  or a foot held up in a kick and then lowered, had nothing to touch there.
+
+Culling: a KD-tree over the proxies' centres at all frames; exact capsule distances only for the
+pairs it returns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from terrainforge.contact import Contacts
+from terrainforge.geometry import capsule_signed_distance
+from terrainforge.replay import Replay
+
+
+@dataclass(frozen=True)
+class PenetrationParams:
+    """margin: depth (m) inside the robot that counts as penetration (retargeting error is cm-sized).
+    probe_depths: distances (m) beyond the contact surface probed for the implied solid.
+    probe_margin: the same tolerance for the probes.
+    column_step: upward-facing supports also probe their column down to the floor, every this (m);
+        a raised support under a foot must be solid to the ground, unlike a hand on a table top,
+        so columns are probed only up to column_depth (m) below the contact.
+    span_padding: seconds around a contact during which its own link is ignored."""
+
+    margin: float = 0.01
+    probe_depths: tuple = (0.02, 0.05, 0.1, 0.15)
+    probe_margin: float = 0.005
+    column_step: float = 0.03
+    column_depth: float = 0.3
+    up_cos: float = 0.7
+    span_padding: float = 0.1
+
+
+@dataclass(frozen=True)
+class RobotVolume:
+    """The robot's proxies at all frames, flattened to (T*G) capsules, with a KD-tree on centres."""
+
+    seg_a: np.ndarray
+    seg_b: np.ndarray
+    radius: np.ndarray
+    frame: np.ndarray
+    link: np.ndarray           # link group name index per flattened capsule (-1: none)
+    tree: cKDTree
+    reach: float               # largest centre-to-surface distance of any proxy
+
+    @classmethod
+    def from_replay(cls, replay: Replay, link_names: tuple[str, ...]) -> "RobotVolume":
+        T, G = replay.seg_a.shape[:2]
+        link_of_geom = np.array([link_names.index(l) if l in link_names else -1 for l in replay.geom_link])
+        centres = 0.5 * (replay.seg_a + replay.seg_b)
+        half = 0.5 * np.linalg.norm(replay.seg_b[0] - replay.seg_a[0], axis=1)
+        return cls(seg_a=replay.seg_a.reshape(-1, 3), seg_b=replay.seg_b.reshape(-1, 3),
+                   radius=np.tile(replay.radius, T), frame=np.repeat(np.arange(T), G),
+                   link=np.tile(link_of_geom, T), tree=cKDTree(centres.reshape(-1, 3)),
+                   reach=float((half + replay.radius).max()))
+
+    def pairs(self, points: np.ndarray, extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(point index, capsule index) of every capsule whose bounding sphere holds the point."""
+        hits = self.tree.query_ball_point(points, r=self.reach + extra)
+        counts = np.fromiter((len(h) for h in hits), int, len(hits))
+        if counts.sum() == 0:
+            return np.zeros(0, int), np.zeros(0, int)
+        return np.repeat(np.arange(len(points)), counts), np.concatenate([h for h in hits if h]).astype(int)
+
+    def signed_distance(self, point_index, capsule_index, points) -> np.ndarray:
+        return capsule_signed_distance(points[point_index], self.seg_a[capsule_index],
+                                       self.seg_b[capsule_index], self.radius[capsule_index])
+
+
+def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, padding: int) -> np.ndarray:
+    """Whether each contact point is inside the robot at some frame, outside its own contact."""
+    pi, ci = volume.pairs(contacts.position)
+    depth = volume.signed_distance(pi, ci, contacts.position)
+    own = (volume.link[ci] == contacts.link[pi]) & \
+          (volume.frame[ci] >= contacts.first_frame[pi] - padding) & \
+          (volume.frame[ci] <= contacts.last_frame[pi] + padding)
+    bad = (depth < -margin) & ~own
+    return np.bincount(pi[bad], minlength=len(contacts)) > 0
+
+
+def probe_points(contacts: Contacts, floor_z: float, params: PenetrationParams):
+    """Probe points (and the contact each belongs to) inside the solid each contact implies."""
+    owners, probes = [], []
+    for depth in params.probe_depths:
+        probes.append(contacts.position + depth * contacts.normal)
+        owners.append(np.arange(len(contacts)))
+    up = -contacts.normal[:, 2] > params.up_cos
+    for depth in np.arange(params.column_step, params.column_depth + 1e-9, params.column_step):
+        z = contacts.position[:, 2] - depth
+        below = up & (z > floor_z + params.column_step / 2)
+        point = contacts.position[below].copy()
+        point[:, 2] = z[below]
+        probes.append(point)
+        owners.append(np.flatnonzero(below))
+    return np.concatenate(owners), np.concatenate(probes)
+
+
+def probe_inside_robot(volume: RobotVolume, contacts: Contacts, floor_z: float,
+                       params: PenetrationParams) -> np.ndarray:
+    """Whether the solid beyond each contact surface is entered by the robot at some frame."""
+    owner, probes = probe_points(contacts, floor_z, params)
+    pi, ci = volume.pairs(probes)
+    dist = volume.signed_distance(pi, ci, probes)
+    return np.bincount(owner[pi[dist < -params.probe_margin]], minlength=len(contacts)) > 0
+
+
+def filter_penetrating(contacts: Contacts, replay: Replay, floor_z: float,
+                       params: PenetrationParams = PenetrationParams()) -> Contacts:
+    if len(contacts) == 0:
+        return contacts
+    volume = RobotVolume.from_replay(replay, contacts.link_names)
+    padding = int(round(params.span_padding * replay.fps))
+    bad = point_inside_robot(volume, contacts, params.margin, padding)
+    bad |= probe_inside_robot(volume, contacts, floor_z, params)
+    return contacts.subset(~bad)

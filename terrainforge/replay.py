@@ -1,0 +1,179 @@
+"""Stage 2, replay: kinematic replay of a motion in MuJoCo, with surface samples on contact links.
+
+The G1's collision proxies are capsules and spheres, so the robot at every frame is a set of
+world-space segments with radii (`seg_a`, `seg_b`, `radius`), and surface samples are drawn
+area-uniformly on the proxies of the contact-relevant links, each with its outward normal.
+Positions are produced on demand per sample chunk so that long clips do not hold (T, S, 3) arrays.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from terrainforge.motion import Motion
+
+# Body name -> contact link group. Bodies not listed (head, upper arms, small links) still count
+# as robot volume for the penetration tests, but carry no samples.
+CONTACT_LINKS: dict[str, str] = {
+    "left_ankle_roll_link": "left_foot", "right_ankle_roll_link": "right_foot",
+    "left_knee_link": "left_shin", "right_knee_link": "right_shin",
+    "left_hip_yaw_link": "left_thigh", "right_hip_yaw_link": "right_thigh",
+    "left_hip_roll_link": "left_hip", "right_hip_roll_link": "right_hip",
+    "pelvis": "pelvis",
+    "torso_link": "torso",
+    "left_elbow_link": "left_forearm", "right_elbow_link": "right_forearm",
+    "left_wrist_pitch_link": "left_forearm", "right_wrist_pitch_link": "right_forearm",
+    "left_wrist_yaw_link": "left_hand", "right_wrist_yaw_link": "right_hand",
+}
+NON_CONTACT_GEOMS = {"head_collision"}
+FOOT_LINKS = ("left_foot", "right_foot")
+
+
+@dataclass(frozen=True)
+class ReplayParams:
+    """spacing: mean distance between surface samples (m) on most links.
+    foot_spacing: the same on the feet, whose contacts matter most.
+    seed: seed of the sample placement (fixed so that runs are reproducible)."""
+
+    spacing: float = 0.03
+    foot_spacing: float = 0.012
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Replay:
+    fps: float
+    geom_names: tuple[str, ...]
+    geom_link: tuple[str, ...]          # link group of each collision geom ("" if none)
+    seg_a: np.ndarray                   # (T, G, 3) capsule segment ends in the world (equal for spheres)
+    seg_b: np.ndarray                   # (T, G, 3)
+    radius: np.ndarray                  # (G,)
+    link_names: tuple[str, ...]         # sample link groups
+    sample_geom: np.ndarray             # (S,) index into the geoms
+    sample_link: np.ndarray             # (S,) index into link_names
+    sample_local: np.ndarray            # (S, 3) position in the geom frame
+    normal_local: np.ndarray            # (S, 3) outward normal in the geom frame
+    geom_pos: np.ndarray                # (T, G, 3)
+    geom_rot: np.ndarray                # (T, G, 3, 3)
+
+    @property
+    def num_frames(self) -> int:
+        return int(self.geom_pos.shape[0])
+
+    @property
+    def num_samples(self) -> int:
+        return int(self.sample_geom.shape[0])
+
+    def samples_at(self, frame: int) -> np.ndarray:
+        """World positions (S, 3) of every sample at one frame."""
+        rot = self.geom_rot[frame, self.sample_geom]
+        return self.geom_pos[frame, self.sample_geom] + np.einsum("kij,kj->ki", rot, self.sample_local)
+
+    def samples(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World positions and normals (T, len(index), 3) of the given samples."""
+        g = self.sample_geom[index]
+        rot = self.geom_rot[:, g]                       # (T, K, 3, 3)
+        pos = self.geom_pos[:, g] + np.einsum("tkij,kj->tki", rot, self.sample_local[index])
+        nrm = np.einsum("tkij,kj->tki", rot, self.normal_local[index])
+        return pos, nrm
+
+
+def capsule_surface_samples(radius: float, half_length: float, count: int,
+                            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Area-uniform points and outward normals on a capsule along local z (sphere: half_length 0)."""
+    side_area = 4 * np.pi * radius * half_length
+    cap_area = 4 * np.pi * radius ** 2
+    on_side = rng.random(count) < side_area / (side_area + cap_area)
+    normals = rng.normal(size=(count, 3))
+    normals[on_side, 2] = 0.0
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    centre_z = np.where(on_side, rng.uniform(-half_length, half_length, count),
+                        np.sign(normals[:, 2]) * half_length)
+    points = normals * radius
+    points[:, 2] += centre_z
+    return points, normals
+
+
+def collision_geoms(model: mujoco.MjModel) -> np.ndarray:
+    return np.array([g for g in range(model.ngeom)
+                     if model.geom_contype[g] or model.geom_conaffinity[g]], dtype=int)
+
+
+def sample_surfaces(model: mujoco.MjModel, params: ReplayParams):
+    """Samples on the contact-relevant collision geoms, dropping those inside a sibling geom."""
+    rng = np.random.default_rng(params.seed)
+    geoms = collision_geoms(model)
+    link_names: list[str] = []
+    out_geom, out_link, out_pos, out_nrm = [], [], [], []
+    for gi, g in enumerate(geoms):
+        body = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g])
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        link = CONTACT_LINKS.get(body)
+        if link is None or name in NON_CONTACT_GEOMS:
+            continue
+        radius = float(model.geom_size[g, 0])
+        half = float(model.geom_size[g, 1]) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0
+        spacing = params.foot_spacing if link in FOOT_LINKS else params.spacing
+        area = 4 * np.pi * radius * half + 4 * np.pi * radius ** 2
+        count = max(8, int(np.ceil(area / spacing ** 2)))
+        pts, nrm = capsule_surface_samples(radius, half, count, rng)
+        # Drop samples that lie inside another proxy of the same body (overlapping foot capsules).
+        keep = np.ones(count, bool)
+        for h in geoms:
+            if h == g or model.geom_bodyid[h] != model.geom_bodyid[g]:
+                continue
+            keep &= _outside_sibling(model, g, h, pts)
+        if link not in link_names:
+            link_names.append(link)
+        out_geom.append(np.full(keep.sum(), gi))
+        out_link.append(np.full(keep.sum(), link_names.index(link)))
+        out_pos.append(pts[keep])
+        out_nrm.append(nrm[keep])
+    return (tuple(link_names), np.concatenate(out_geom), np.concatenate(out_link),
+            np.concatenate(out_pos), np.concatenate(out_nrm))
+
+
+def _outside_sibling(model, g, h, points_in_g) -> np.ndarray:
+    rot_g = _geom_local_rot(model, g)
+    rot_h = _geom_local_rot(model, h)
+    world = model.geom_pos[g] + points_in_g @ rot_g.T      # body frame
+    local = (world - model.geom_pos[h]) @ rot_h            # h's frame
+    half = model.geom_size[h, 1] if model.geom_type[h] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0
+    axial = np.clip(local[:, 2], -half, half)
+    dist = np.linalg.norm(local - np.stack([0 * axial, 0 * axial, axial], 1), axis=1)
+    return dist >= model.geom_size[h, 0] - 1e-6
+
+
+def _geom_local_rot(model, g) -> np.ndarray:
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, model.geom_quat[g])
+    return mat.reshape(3, 3)
+
+
+def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayParams()) -> Replay:
+    """Kinematic replay: world poses of every collision proxy at every frame, plus the samples."""
+    data = mujoco.MjData(model)
+    geoms = collision_geoms(model)
+    T = motion.num_frames
+    pos = np.empty((T, len(geoms), 3))
+    rot = np.empty((T, len(geoms), 3, 3))
+    for t in range(T):
+        data.qpos[:] = motion.qpos[t]
+        mujoco.mj_kinematics(model, data)
+        pos[t] = data.geom_xpos[geoms]
+        rot[t] = data.geom_xmat[geoms].reshape(-1, 3, 3)
+    half = np.where(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE, model.geom_size[geoms, 1], 0.0)
+    axis = rot[:, :, :, 2] * half[None, :, None]
+    names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in geoms)
+    bodies = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) for g in geoms]
+    link_names, s_geom, s_link, s_pos, s_nrm = sample_surfaces(model, params)
+    return Replay(
+        fps=motion.fps, geom_names=names,
+        geom_link=tuple(CONTACT_LINKS.get(b, "") if n not in NON_CONTACT_GEOMS else ""
+                        for b, n in zip(bodies, names)),
+        seg_a=pos - axis, seg_b=pos + axis, radius=model.geom_size[geoms, 0].copy(),
+        link_names=link_names, sample_geom=s_geom, sample_link=s_link,
+        sample_local=s_pos, normal_local=s_nrm, geom_pos=pos, geom_rot=rot)
