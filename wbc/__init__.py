@@ -1,0 +1,1 @@
+"""wbc: whole-body motion tracker for the Unitree G1 trained on terrainforge datasets."""
