@@ -194,3 +194,124 @@ def preset(name: str, **train_overrides) -> TrainConfig:
 # ---------------------------------------------------------------------------------------------
 # Environment part (EnvConfig) goes below this line; owned by the environment.
 # ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Tracking environment (``wbc.env.TrackingEnv``); see docs/wbc-env.md.
+
+    Parameters
+    ----------
+    robot : str or None
+        G1 MJCF path; None uses the cached mjlab G1 model.
+    decimation : int, default 4
+        Physics steps (200 Hz) per control step (50 Hz).
+    episode_seconds : float, default 20.0
+        Time-out (truncation); an episode also ends, truncated, at its clip's last frame.
+    num_future_frames : int, default 10
+        Reference window length (frames at 0.02 s).
+    num_box_slots : int, default 8
+        Static box geoms per env; a clip's primitives fill the first slots, the rest are parked.
+    default_pose : {"knees_bent", "zero"}
+        Default joint pose: action offset and reference of the joint-position observation.
+    rewards : tuple of (name, weight, sigma or None)
+        Reward table (names in ``wbc.rewards.REGISTRY``); defaults are the report's.
+    gated_rewards : tuple of str
+        Terms multiplied by the recovery gate.
+    termination_thresholds : tuple of (name, threshold)
+        Failure terminations (``wbc.terminations.FAILURES``).
+    terrain_prob, sampler_alpha, sampler_uniform : float
+        Adaptive sampler: terrain clip probability 0.2, failure EMA 0.001, 10% uniform.
+    reset_pos_noise, reset_yaw_noise, reset_joint_noise : float
+        Uniform reset noise: root x/y ±0.05 m, yaw ±0.2 rad, joints ±0.1 rad.
+    fall_prob : float, default 0.1
+        Fraction of flat-clip episodes that start from a fallen pose.
+    fall_inclination_start, fall_inclination_max, fall_curriculum_step : float
+        Trunk-inclination curriculum (rad): the sampled inclination's upper bound starts at
+        ``start`` and grows by ``step`` (up to ``max`` = prone) whenever the recovery rate EMA of
+        fallen starts exceeds ``fall_curriculum_success``.
+    recovery_seconds : float, default 5.0
+        A fallen start that has not recovered (gate > 0.9) by then fails.
+    randomize : bool, default True
+        Domain randomization (startup, pushes, forces, mask, reference noise); off for evaluation.
+    friction_static, friction_dynamic, restitution : (float, float)
+    mass_scale : (float, float)
+        Wrist/torso mass multiplier.
+    torso_com_x, torso_com_yz : float
+    joint_offset : float
+    push_interval, push_lin_xy, push_lin_z, push_ang_rp, push_ang_yaw
+    force_interval, force_max, torque_max
+    mask_prob, mask_interval
+        Root-translation mask: masked w.p. 2/3, resampled every 2-5 s.
+    ref_noise : float
+        Uniform noise on every reference-window value each step (not on ``ref_clean``).
+    """
+
+    robot: str | None = None
+    decimation: int = 4
+    episode_seconds: float = 20.0
+    num_future_frames: int = 10
+    num_box_slots: int = 8
+    default_pose: str = "knees_bent"
+    rewards: tuple = (
+        ("anchor_pos", 1.0, 0.30), ("anchor_ori", 0.5, 0.40), ("body_pos", 1.0, 0.30),
+        ("body_ori", 1.0, 0.40), ("body_lin_vel", 1.0, 1.00), ("body_ang_vel", 1.0, 3.14),
+        ("local_head_wrist_pos", 2.0, 0.10), ("local_wrist_ori", 2.0, 0.30),
+        ("local_feet_pos", 1.0, 0.15), ("action_rate", -1e-1, None), ("joint_limit", -10.0, None),
+        ("undesired_contacts", -1e-1, None), ("anti_shake_ang_vel", -5e-3, None),
+        ("ankle_joint_acc", -2.5e-6, None))
+    gated_rewards: tuple = (
+        "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "local_head_wrist_pos",
+        "local_wrist_ori", "local_feet_pos", "undesired_contacts")
+    termination_thresholds: tuple = (("anchor_height", 0.25), ("orientation", 0.8), ("ee_height", 0.25))
+    soft_joint_limit_factor: float = 0.9
+    terrain_prob: float = 0.2
+    sampler_alpha: float = 0.001
+    sampler_uniform: float = 0.1
+    reset_pos_noise: float = 0.05
+    reset_yaw_noise: float = 0.2
+    reset_joint_noise: float = 0.1
+    fall_prob: float = 0.1
+    fall_inclination_start: float = 0.5
+    fall_inclination_max: float = 1.5708
+    fall_curriculum_step: float = 0.1
+    fall_curriculum_success: float = 0.6
+    recovery_seconds: float = 5.0
+    randomize: bool = True
+    friction_static: tuple = (0.3, 1.6)
+    friction_dynamic: tuple = (0.3, 1.2)
+    restitution: tuple = (0.0, 0.5)
+    mass_scale: tuple = (0.8, 2.5)
+    torso_com_x: float = 0.025
+    torso_com_yz: float = 0.05
+    joint_offset: float = 0.01
+    push_interval: tuple = (4.0, 6.0)
+    push_lin_xy: float = 0.5
+    push_lin_z: float = 0.2
+    push_ang_rp: float = 0.52
+    push_ang_yaw: float = 0.78
+    force_interval: tuple = (2.0, 5.0)
+    force_max: float = 5.0
+    torque_max: float = 0.3
+    mask_prob: float = 2.0 / 3.0
+    mask_interval: tuple = (2.0, 5.0)
+    ref_noise: float = 0.05
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EnvConfig":
+        known = {f.name for f in fields(cls)}
+        out = {}
+        for k, v in d.items():
+            if k not in known:
+                continue
+            if k == "rewards":
+                v = tuple(tuple(r) for r in v)
+            elif k == "termination_thresholds":
+                v = tuple(tuple(r) for r in v)
+            elif isinstance(v, list):
+                v = tuple(v)
+            out[k] = v
+        return cls(**out)
