@@ -29,6 +29,9 @@ class ContactParams:
     max_displacement: drift (m) from the contact's start that ends it; slide_speed (m/s) likewise.
     min_duration: shortest contact kept (s).
     initial_band: at frame 0, samples this close (m) to the lowest sample are already in contact.
+    upward_links / upward_cos: links that can only rest on a support from above (feet, legs, pelvis):
+        their contacts count only where the support's normal is within acos(upward_cos) of up.
+        Torso (lying, backrest) and hands (tables, walls) may touch supports facing any way.
     chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
 
     smoothing_window: float = 0.14
@@ -41,7 +44,9 @@ class ContactParams:
     slide_speed: float = 0.15
     min_duration: float = 0.15
     initial_band: float = 0.02
-    chunk: int = 256
+    chunk: int = 512
+    upward_links: tuple = ("foot", "shin", "thigh", "hip", "pelvis")
+    upward_cos: float = 0.7
 
 
 @dataclass(frozen=True)
@@ -155,3 +160,12 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         link=np.array([r[2] for r in rows], int), sample=np.array([r[3] for r in rows], int),
         first_frame=np.array([r[4] for r in rows], int), last_frame=np.array([r[5] for r in rows], int),
         link_names=replay.link_names)
+
+
+def plausible_supports(contacts: Contacts, params: ContactParams = ContactParams()) -> Contacts:
+    """Drop contacts that no static support could make: a shin or foot held against a wall-like
+    surface is a leg pausing mid-stride, not a support."""
+    names = np.array(contacts.link_names)[contacts.link] if len(contacts) else np.zeros(0, str)
+    legs = np.array([any(n.endswith(k) for k in params.upward_links) for n in names], bool)
+    upward = -contacts.normal[:, 2] > params.upward_cos
+    return contacts.subset(~legs | upward)

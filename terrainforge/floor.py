@@ -22,7 +22,7 @@ class FloorParams:
     bin_size: histogram bin (m) used to find the lowest populated level.
     up_cos: a support counts as upward-facing when its normal's z exceeds this cosine."""
 
-    band: float = 0.05
+    band: float = 0.07
     min_share: float = 0.1
     bin_size: float = 0.01
     up_cos: float = 0.8

@@ -29,6 +29,12 @@ CONTACT_LINKS: dict[str, str] = {
     "left_wrist_yaw_link": "left_hand", "right_wrist_yaw_link": "right_hand",
 }
 NON_CONTACT_GEOMS = {"head_collision"}
+# The G1's foot proxies are a 2 cm sole plate; the real foot rises ~6 cm above the sole. These extra
+# capsules (body frame: end, end, radius) fill that volume for the penetration tests only.
+EXTRA_VOLUMES: dict[str, tuple[tuple[tuple[float, float, float], tuple[float, float, float], float], ...]] = {
+    "left_ankle_roll_link": (((-0.04, 0.0, -0.011), (0.11, 0.0, -0.011), 0.021),),
+    "right_ankle_roll_link": (((-0.04, 0.0, -0.011), (0.11, 0.0, -0.011), 0.021),),
+}
 FOOT_LINKS = ("left_foot", "right_foot")
 
 
@@ -36,27 +42,30 @@ FOOT_LINKS = ("left_foot", "right_foot")
 class ReplayParams:
     """spacing: mean distance between surface samples (m) on most links.
     foot_spacing: the same on the feet, whose contacts matter most.
-    seed: seed of the sample placement (fixed so that runs are reproducible)."""
+    seed: seed of the sample placement (fixed so that runs are reproducible).
+    capped_links: links whose capsule end caps are sampled; elsewhere a cap is where one proxy of a
+        limb joins the next (inside the real limb), so only the cylinder side is sampled."""
 
     spacing: float = 0.03
     foot_spacing: float = 0.012
     seed: int = 0
+    capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand")
 
 
 @dataclass(frozen=True)
 class Replay:
     fps: float
-    geom_names: tuple[str, ...]
-    geom_link: tuple[str, ...]          # link group of each collision geom ("" if none)
-    seg_a: np.ndarray                   # (T, G, 3) capsule segment ends in the world (equal for spheres)
-    seg_b: np.ndarray                   # (T, G, 3)
-    radius: np.ndarray                  # (G,)
+    geom_names: tuple[str, ...]         # the V robot volumes: collision geoms, then EXTRA_VOLUMES
+    geom_link: tuple[str, ...]          # link group of each volume ("" if none)
+    seg_a: np.ndarray                   # (T, V, 3) capsule segment ends in the world (equal for spheres)
+    seg_b: np.ndarray                   # (T, V, 3)
+    radius: np.ndarray                  # (V,)
     link_names: tuple[str, ...]         # sample link groups
-    sample_geom: np.ndarray             # (S,) index into the geoms
+    sample_geom: np.ndarray             # (S,) index into the collision geoms (geom_pos/geom_rot)
     sample_link: np.ndarray             # (S,) index into link_names
     sample_local: np.ndarray            # (S, 3) position in the geom frame
     normal_local: np.ndarray            # (S, 3) outward normal in the geom frame
-    geom_pos: np.ndarray                # (T, G, 3)
+    geom_pos: np.ndarray                # (T, G, 3) collision geoms only
     geom_rot: np.ndarray                # (T, G, 3, 3)
 
     @property
@@ -82,10 +91,11 @@ class Replay:
 
 
 def capsule_surface_samples(radius: float, half_length: float, count: int,
-                            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Area-uniform points and outward normals on a capsule along local z (sphere: half_length 0)."""
+                            rng: np.random.Generator, caps: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Area-uniform points and outward normals on a capsule along local z (sphere: half_length 0).
+    Without `caps` only the cylinder side is sampled (a sphere always keeps its whole surface)."""
     side_area = 4 * np.pi * radius * half_length
-    cap_area = 4 * np.pi * radius ** 2
+    cap_area = 4 * np.pi * radius ** 2 if caps or half_length == 0 else 0.0
     on_side = rng.random(count) < side_area / (side_area + cap_area)
     normals = rng.normal(size=(count, 3))
     normals[on_side, 2] = 0.0
@@ -117,9 +127,10 @@ def sample_surfaces(model: mujoco.MjModel, params: ReplayParams):
         radius = float(model.geom_size[g, 0])
         half = float(model.geom_size[g, 1]) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0
         spacing = params.foot_spacing if link in FOOT_LINKS else params.spacing
-        area = 4 * np.pi * radius * half + 4 * np.pi * radius ** 2
+        caps = link in params.capped_links or half == 0
+        area = 4 * np.pi * radius * half + (4 * np.pi * radius ** 2 if caps else 0.0)
         count = max(8, int(np.ceil(area / spacing ** 2)))
-        pts, nrm = capsule_surface_samples(radius, half, count, rng)
+        pts, nrm = capsule_surface_samples(radius, half, count, rng, caps)
         # Drop samples that lie inside another proxy of the same body (overlapping foot capsules).
         keep = np.ones(count, bool)
         for h in geoms:
@@ -157,23 +168,38 @@ def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayP
     """Kinematic replay: world poses of every collision proxy at every frame, plus the samples."""
     data = mujoco.MjData(model)
     geoms = collision_geoms(model)
+    extra = [(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body), body, spec)
+             for body, specs in EXTRA_VOLUMES.items() for spec in specs]
+    extra = [e for e in extra if e[0] >= 0]
+    extra_body = np.array([e[0] for e in extra], int)
     T = motion.num_frames
     pos = np.empty((T, len(geoms), 3))
     rot = np.empty((T, len(geoms), 3, 3))
+    body_pos = np.empty((T, len(extra), 3))
+    body_rot = np.empty((T, len(extra), 3, 3))
     for t in range(T):
         data.qpos[:] = motion.qpos[t]
         mujoco.mj_kinematics(model, data)
         pos[t] = data.geom_xpos[geoms]
         rot[t] = data.geom_xmat[geoms].reshape(-1, 3, 3)
+        body_pos[t] = data.xpos[extra_body]
+        body_rot[t] = data.xmat[extra_body].reshape(-1, 3, 3)
     half = np.where(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE, model.geom_size[geoms, 1], 0.0)
     axis = rot[:, :, :, 2] * half[None, :, None]
-    names = tuple(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in geoms)
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in geoms]
     bodies = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) for g in geoms]
+    links = [CONTACT_LINKS.get(b, "") if n not in NON_CONTACT_GEOMS else "" for b, n in zip(bodies, names)]
+    ends_a = np.array([e[2][0] for e in extra]).reshape(-1, 3)
+    ends_b = np.array([e[2][1] for e in extra]).reshape(-1, 3)
+    extra_a = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_a)
+    extra_b = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_b)
     link_names, s_geom, s_link, s_pos, s_nrm = sample_surfaces(model, params)
     return Replay(
-        fps=motion.fps, geom_names=names,
-        geom_link=tuple(CONTACT_LINKS.get(b, "") if n not in NON_CONTACT_GEOMS else ""
-                        for b, n in zip(bodies, names)),
-        seg_a=pos - axis, seg_b=pos + axis, radius=model.geom_size[geoms, 0].copy(),
+        fps=motion.fps,
+        geom_names=tuple(names) + tuple(f"{e[1]}_volume" for e in extra),
+        geom_link=tuple(links) + tuple(CONTACT_LINKS.get(e[1], "") for e in extra),
+        seg_a=np.concatenate([pos - axis, extra_a], axis=1),
+        seg_b=np.concatenate([pos + axis, extra_b], axis=1),
+        radius=np.concatenate([model.geom_size[geoms, 0], [e[2][2] for e in extra]]),
         link_names=link_names, sample_geom=s_geom, sample_link=s_link,
         sample_local=s_pos, normal_local=s_nrm, geom_pos=pos, geom_rot=rot)

@@ -1,0 +1,86 @@
+"""Stage 9, categorize: a category for each primitive and for the clip, from geometry and links.
+
+- chair: a horizontal support at seat height mostly touched by the pelvis, hips or thighs; a
+  non-horizontal support touched by the torso next to such a seat is its backrest.
+- stairs: two or more horizontal foot supports at distinct heights, each next to another.
+- box: any other horizontal support touched by feet, knees or the body (platforms, boxes).
+- other: the rest (hand-only contacts, walls).
+The clip takes the first of stairs, chair, box, other that any of its primitives has, or `none`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from terrainforge.contact import Contacts
+from terrainforge.fit import BoxFit
+
+CLIP_PRIORITY = ("stairs", "chair", "box", "other")
+
+
+@dataclass(frozen=True)
+class CategorizeParams:
+    """seat_height: range (m above the floor) of a seat's top; seat_share: least share of a support's
+    contacts made by pelvis, hips or thighs for it to be a seat; step_gap: least height difference
+    (m) between neighbouring treads; step_reach: largest plan distance (m) between neighbouring
+    treads' edges; backrest_reach: largest distance (m) from a backrest to its seat."""
+
+    seat_height: tuple = (0.25, 0.8)
+    seat_share: float = 0.3
+    step_gap: float = 0.05
+    step_reach: float = 0.35
+    backrest_reach: float = 0.5
+
+
+SEAT_LINKS = ("pelvis", "hip", "thigh")
+SUPPORT_LINKS = ("foot", "shin", "pelvis", "hip", "thigh", "torso")
+
+
+def link_share(contacts: Contacts, members: np.ndarray, kinds: tuple[str, ...]) -> float:
+    names = np.array(contacts.link_names)[contacts.link[members]]
+    return float(np.mean([any(n.endswith(k) for k in kinds) for n in names])) if len(names) else 0.0
+
+
+def plan_gap(a: BoxFit, b: BoxFit) -> float:
+    """Distance in plan between two boxes' footprints, by their axis-aligned bounds (0 if overlapping)."""
+    def bounds(f):
+        corners = np.abs(f.rotation[:2, :2]) @ f.half_size[:2]
+        return f.center[:2] - corners, f.center[:2] + corners
+    (alo, ahi), (blo, bhi) = bounds(a), bounds(b)
+    gap = np.maximum(0.0, np.maximum(alo - bhi, blo - ahi))
+    return float(np.linalg.norm(gap))
+
+
+def top_height(fit: BoxFit) -> float:
+    return float(fit.center[2] + fit.half_size[2])
+
+
+def categorize(fits: list[BoxFit], contacts: Contacts, floor_z: float,
+               params: CategorizeParams = CategorizeParams()) -> tuple[list[str], str]:
+    """(category per primitive, clip category)."""
+    cats = ["other"] * len(fits)
+    for i, f in enumerate(fits):
+        if not f.horizontal:
+            continue
+        height = top_height(f) - floor_z
+        if link_share(contacts, f.members, SEAT_LINKS) >= params.seat_share and \
+                params.seat_height[0] <= height <= params.seat_height[1]:
+            cats[i] = "chair"
+        elif link_share(contacts, f.members, SUPPORT_LINKS) > 0:
+            cats[i] = "box"
+    treads = [i for i, f in enumerate(fits)
+              if cats[i] == "box" and link_share(contacts, f.members, ("foot",)) >= 0.5]
+    for i in treads:
+        for j in treads:
+            if i != j and abs(top_height(fits[i]) - top_height(fits[j])) >= params.step_gap and \
+                    plan_gap(fits[i], fits[j]) <= params.step_reach:
+                cats[i] = cats[j] = "stairs"
+    seats = [f for f, c in zip(fits, cats) if c == "chair"]
+    for i, f in enumerate(fits):
+        if not f.horizontal and link_share(contacts, f.members, ("torso",)) >= 0.5 and \
+                any(plan_gap(f, s) <= params.backrest_reach for s in seats):
+            cats[i] = "chair"
+    clip = next((c for c in CLIP_PRIORITY if c in cats), "none")
+    return cats, clip

@@ -1,0 +1,62 @@
+"""Stage 6, cluster: an affinity graph over contact points, then DBSCAN.
+
+Two points are linked when they are near (`radius`), their support normals agree (`normal_cos`)
+and each lies close to the other's tangent plane (`plane_offset`): two treads of a staircase
+10 cm apart in height never link, however close in plan.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from sklearn.cluster import DBSCAN
+from sklearn.neighbors import radius_neighbors_graph
+
+from terrainforge.contact import Contacts
+
+
+@dataclass(frozen=True)
+class ClusterParams:
+    """radius: neighbourhood (m) of the affinity graph (wide enough to join two feet on one tread).
+    normal_cos: least cosine between linked support normals.
+    plane_offset: largest distance (m) of a neighbour from a point's tangent plane.
+    min_samples: DBSCAN core-point size (neighbours including the point).
+    min_points: smallest cluster kept as a support."""
+
+    radius: float = 0.2
+    normal_cos: float = 0.85
+    plane_offset: float = 0.03
+    min_samples: int = 3
+    min_points: int = 8
+
+
+def affinity_graph(position: np.ndarray, support_normal: np.ndarray,
+                   params: ClusterParams) -> sparse.csr_matrix:
+    """Sparse distance graph holding only the edges that pass the normal and plane tests."""
+    graph = radius_neighbors_graph(position, params.radius, mode="distance", include_self=False).tocoo()
+    i, j = graph.row, graph.col
+    delta = position[j] - position[i]
+    aligned = np.einsum("ki,ki->k", support_normal[i], support_normal[j]) > params.normal_cos
+    coplanar = (np.abs(np.einsum("ki,ki->k", delta, support_normal[i])) < params.plane_offset) & \
+               (np.abs(np.einsum("ki,ki->k", delta, support_normal[j])) < params.plane_offset)
+    keep = aligned & coplanar
+    # DBSCAN reads only stored entries; a zero distance must stay stored, hence the floor.
+    values = np.maximum(graph.data[keep], 1e-9)
+    return sparse.csr_matrix((values, (i[keep], j[keep])), shape=graph.shape)
+
+
+def cluster_contacts(contacts: Contacts, params: ClusterParams = ClusterParams()) -> np.ndarray:
+    """Label per contact (-1: noise or too small a cluster); labels numbered from 0 by size."""
+    n = len(contacts)
+    if n < params.min_points:
+        return np.full(n, -1)
+    graph = affinity_graph(contacts.position, -contacts.normal, params)
+    labels = DBSCAN(eps=params.radius, min_samples=params.min_samples,
+                    metric="precomputed").fit_predict(graph)
+    sizes = np.bincount(labels[labels >= 0]) if (labels >= 0).any() else np.zeros(0, int)
+    order = [c for c in np.argsort(-sizes, kind="stable") if sizes[c] >= params.min_points]
+    relabel = np.full(max(len(sizes), 1), -1)
+    relabel[order] = np.arange(len(order))
+    return np.where(labels >= 0, relabel[np.maximum(labels, 0)], -1)

@@ -1,0 +1,129 @@
+"""Stage 7, fit: a box per cluster, split recursively where the box would hold large empty regions.
+
+Upward-facing clusters (treads, seats, platforms) get gravity-aligned boxes whose yaw comes from
+the minimum-area rectangle of the points in plan, whose top is the contact height and whose
+bottom is the floor. Other clusters (backrests, walls) get slabs in the frame of their
+tangent-plane PCA, `slab_thickness` deep behind the contact surface.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from terrainforge.contact import Contacts
+from terrainforge.geometry import min_area_rectangle
+
+
+@dataclass(frozen=True)
+class FitParams:
+    """up_cos: clusters whose mean support normal has z above this are horizontal supports.
+    padding: margin (m) added around the points in the tangent plane (a contact patch is not a point).
+    cell: occupancy cell (m) used to measure empty space; min_fill: least occupied share of a box
+    before it is split; max_depth: deepest recursion; slab_thickness: depth (m) of non-horizontal boxes;
+    min_points: smallest part a split may leave."""
+
+    up_cos: float = 0.8
+    padding: float = 0.02
+    cell: float = 0.05
+    min_fill: float = 0.45
+    max_depth: int = 4
+    slab_thickness: float = 0.1
+    min_points: int = 6
+
+
+@dataclass(frozen=True)
+class BoxFit:
+    """An oriented box: `rotation` columns are its axes in the world; axis 2 is the support normal
+    (the contact face is the +z face)."""
+
+    center: np.ndarray
+    half_size: np.ndarray
+    rotation: np.ndarray
+    members: np.ndarray      # indices into the contacts
+    horizontal: bool
+
+
+def tangent_frame(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """Rotation whose z is `normal` and whose x is the points' main in-plane direction (PCA)."""
+    normal = normal / np.linalg.norm(normal)
+    centred = points - points.mean(axis=0)
+    planar = centred - np.outer(centred @ normal, normal)
+    if len(points) >= 2 and np.linalg.norm(planar) > 1e-9:
+        _, _, vt = np.linalg.svd(planar, full_matrices=False)
+        x = vt[0] - (vt[0] @ normal) * normal
+    else:
+        x = np.cross(normal, [0.0, 0.0, 1.0]) if abs(normal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        x -= (x @ normal) * normal
+    x /= np.linalg.norm(x)
+    return np.stack([x, np.cross(normal, x), normal], axis=1)
+
+
+def fill_ratio(uv: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float) -> float:
+    """Share of the rectangle's cells that hold a point or touch one that does."""
+    shape = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
+    grid = np.zeros(shape + 2, bool)
+    idx = np.clip(((uv - lo) / cell).astype(int), 0, shape - 1) + 1
+    grid[idx[:, 0], idx[:, 1]] = True
+    dilated = grid.copy()
+    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        dilated |= np.roll(np.roll(grid, dx, 0), dy, 1)
+    return float(dilated[1:-1, 1:-1].mean())
+
+
+def split_index(coord: np.ndarray) -> float:
+    """Where to cut points along one axis: the middle of the widest gap."""
+    ordered = np.sort(coord)
+    gaps = np.diff(ordered)
+    k = int(np.argmax(gaps))
+    return float((ordered[k] + ordered[k + 1]) / 2)
+
+
+def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
+                params: FitParams = FitParams(), depth: int = 0) -> list[BoxFit]:
+    points = contacts.position[members]
+    support = -contacts.normal[members].mean(axis=0)
+    support /= np.linalg.norm(support)
+    horizontal = support[2] > params.up_cos
+    if horizontal:
+        center_xy, half_xy, angle = min_area_rectangle(points[:, :2])
+        c, s = np.cos(angle), np.sin(angle)
+        rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    else:
+        rotation = tangent_frame(points, support)
+    local = (points - points.mean(axis=0)) @ rotation
+    lo, hi = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
+    if depth < params.max_depth and len(members) >= 2 * params.min_points and \
+            fill_ratio(local[:, :2], lo, hi, params.cell) < params.min_fill:
+        axis = int(np.argmax(hi - lo))
+        cut = split_index(local[:, axis])
+        left, right = members[local[:, axis] <= cut], members[local[:, axis] > cut]
+        if min(len(left), len(right)) >= params.min_points:
+            return (fit_cluster(contacts, left, floor_z, params, depth + 1) +
+                    fit_cluster(contacts, right, floor_z, params, depth + 1))
+    lo, hi = lo - params.padding, hi + params.padding
+    face = float(np.median(local[:, 2]))
+    if horizontal:
+        top = float(np.median(points[:, 2]))
+        bottom = min(floor_z, top - 0.01)
+        mid = points.mean(axis=0) @ rotation
+        centre_local = np.array([mid[0] + (lo[0] + hi[0]) / 2, mid[1] + (lo[1] + hi[1]) / 2, 0.0])
+        center = rotation @ centre_local
+        center[2] = (top + bottom) / 2
+        half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, (top - bottom) / 2])
+    else:
+        thickness = params.slab_thickness
+        centre_local = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, face - thickness / 2])
+        center = points.mean(axis=0) + rotation @ centre_local
+        half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, thickness / 2])
+    return [BoxFit(center=center, half_size=half, rotation=rotation, members=members, horizontal=bool(horizontal))]
+
+
+def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,
+              params: FitParams = FitParams()) -> list[BoxFit]:
+    boxes: list[BoxFit] = []
+    for label in range(labels.max() + 1 if len(labels) else 0):
+        members = np.flatnonzero(labels == label)
+        boxes.extend(fit_cluster(contacts, members, floor_z, params))
+    return boxes

@@ -1,0 +1,84 @@
+"""The annotation of one clip: the stages in order, each a plain function of the previous result.
+
+`annotate_motion` is the seam for corpus-scale runners: it takes one loaded clip and returns its
+annotation; nothing in it touches files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from terrainforge.categorize import categorize
+from terrainforge.cluster import cluster_contacts
+from terrainforge.contact import Contacts, detect_contacts, plausible_supports
+from terrainforge.dataset import ClipRecord, Primitive
+from terrainforge.expand import expand_boxes
+from terrainforge.fit import BoxFit, fit_boxes
+from terrainforge.floor import estimate_floor, split_floor
+from terrainforge.geometry import matrix_to_quat
+from terrainforge.motion import Motion
+from terrainforge.params import PipelineParams
+from terrainforge.penetration import RobotVolume, filter_penetrating
+from terrainforge.replay import Replay, replay
+
+
+@dataclass(frozen=True)
+class Annotation:
+    """Everything the pipeline found for one clip (the dataset row plus intermediate evidence)."""
+
+    floor_z: float
+    primitives: tuple[Primitive, ...]
+    category: str
+    contacts: Contacts          # all detected contacts
+    supports: Contacts          # terrain contacts that survived the filters
+    labels: np.ndarray          # cluster label per support contact
+    fits: tuple[BoxFit, ...]    # the boxes, aligned with `primitives`
+
+    @property
+    def contact_seconds(self) -> float:
+        """Seconds in which at least one surviving contact lies on a raised primitive."""
+        frames: set[int] = set()
+        for fit in self.fits:
+            for k in fit.members:
+                frames.update(range(self.supports.first_frame[k], self.supports.last_frame[k] + 1))
+        return len(frames)
+
+
+def to_primitive(fit: BoxFit, category: str, supports: Contacts) -> Primitive:
+    m = fit.members
+    links = tuple(sorted({supports.link_names[k] for k in supports.link[m]}))
+    return Primitive(center=fit.center, half_size=fit.half_size, quat=matrix_to_quat(fit.rotation),
+                     category=category, first_frame=int(supports.first_frame[m].min()),
+                     last_frame=int(supports.last_frame[m].max()), num_points=int(len(m)), links=links)
+
+
+def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams()) -> Annotation:
+    contacts = detect_contacts(rep, params.contact)
+    floor_z = estimate_floor(contacts, rep, params.floor)
+    _, candidates = split_floor(contacts, floor_z, params.floor)
+    candidates = plausible_supports(candidates, params.contact)
+    supports = filter_penetrating(candidates, rep, floor_z, params.penetration)
+    labels = cluster_contacts(supports, params.cluster)
+    fits = fit_boxes(supports, labels, floor_z, params.fit)
+    if fits:
+        volume = RobotVolume.from_replay(rep, supports.link_names)
+        fits = expand_boxes(fits, volume, supports, floor_z, params.expand)
+    cats, clip_category = categorize(fits, supports, floor_z, params.categorize)
+    primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))
+    return Annotation(floor_z=floor_z, primitives=primitives, category=clip_category,
+                      contacts=contacts, supports=supports, labels=labels, fits=tuple(fits))
+
+
+def annotate_motion(motion: Motion, model: mujoco.MjModel,
+                    params: PipelineParams = PipelineParams()) -> Annotation:
+    return annotate_replay(replay(motion, model, params.replay), params)
+
+
+def to_record(annotation: Annotation, motion: Motion, clip_id: str, source: str) -> ClipRecord:
+    return ClipRecord(clip_id=clip_id, source=source, qpos=motion.qpos, floor_z=annotation.floor_z,
+                      category=annotation.category, primitives=annotation.primitives, fps=motion.fps,
+                      contact_seconds=annotation.contact_seconds / motion.fps,
+                      num_contact_points=len(annotation.supports))
