@@ -1,0 +1,208 @@
+"""PPO for the behaviour world model (rsl_rl-style, with KV-cache sequence recomputation).
+
+Collection runs the model frame by frame over a per-layer KV cache (`act` / `process_step`).
+The update recomputes each env's whole segment in one pass (`BehaviorWorldModel.core_sequence`)
+attached to the detached KV prefix saved at rollout start, under a same-episode causal
+sliding-window mask, so that before the first gradient step the recomputed log-probabilities
+equal those of the rollout. Minibatches are sets of envs, never slices of time.
+
+Loss = surrogate + c_v * clipped value loss - c_e * entropy
+       + 0.01 recon + 1.0 cycle + 0.02 state + 0.01 behaviour    (weights in PPOConfig)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from wbc.config import PPOConfig
+from wbc.model import BehaviorWorldModel, Critic, KVCache, gmm_log_prob
+from wbc.storage import RolloutStorage
+
+
+def gaussian_log_prob(x, mean, std) -> torch.Tensor:
+    return (-0.5 * ((x - mean) / std) ** 2 - torch.log(std) - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def gaussian_kl(mean_old, std_old, mean_new, std_new) -> torch.Tensor:
+    """KL(old || new) of diagonal Gaussians, summed over action dims."""
+    return (torch.log(std_new / std_old)
+            + (std_old ** 2 + (mean_old - mean_new) ** 2) / (2.0 * std_new ** 2) - 0.5).sum(-1)
+
+
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    mask = mask.float()
+    return (x * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+class PPO:
+    """One learner: collection with the KV cache, GAE, and the clipped sequence update."""
+
+    def __init__(self, model: BehaviorWorldModel, critic: Critic, num_envs: int,
+                 cfg: PPOConfig | None = None, generator: torch.Generator | None = None):
+        self.model, self.critic = model, critic
+        self.cfg = cfg = cfg or PPOConfig()
+        self.num_envs = num_envs
+        self.generator = generator or torch.Generator().manual_seed(0)
+        self.learning_rate = cfg.learning_rate
+        self.parameters = list(model.parameters()) + list(critic.parameters())
+        self.optimizer = torch.optim.Adam(self.parameters, lr=self.learning_rate)
+        self.storage = RolloutStorage(num_envs, cfg.num_steps, model.cfg)
+        self.cache = KVCache.empty(model.cfg, num_envs)
+        self.episode_start = torch.zeros(num_envs, dtype=torch.bool)
+
+    # -- collection ------------------------------------------------------------------------
+    def start_rollout(self) -> None:
+        self.storage.start(self.cache)
+
+    @torch.no_grad()
+    def act(self, obs) -> np.ndarray:
+        """Sample actions for `obs` (an `Observations`); stores everything the update needs."""
+        m = self.model
+        prop, ref, ref_clean, critic, prev_action = _tensors(
+            obs.prop, obs.ref, obs.ref_clean, obs.critic, obs.prev_action)
+        prop_n, ref_n = m.normalize(prop, ref, update=True)
+        ref_clean_n = m.normalize_ref(ref_clean)
+        critic_n = self.critic.normalize(critic, update=True)
+        z = m.encode(ref_n)
+        positions = self.cache.pos.clone()
+        out, self.cache = m.core_step(prop_n, prev_action, z, self.cache)
+        std = torch.exp(m.log_std).expand_as(out.action_mean)
+        noise = torch.randn(out.action_mean.shape, generator=self.generator)
+        actions = out.action_mean + std * noise
+        self.storage.add(prop=prop_n, ref=ref_n, ref_clean=ref_clean_n, prev_action=prev_action,
+                         critic=critic_n, actions=actions, action_mean=out.action_mean,
+                         action_std=std, log_probs=gaussian_log_prob(actions, out.action_mean, std),
+                         values=self.critic(critic_n), episode_start=self.episode_start,
+                         positions=positions)
+        return actions.numpy()
+
+    @torch.no_grad()
+    def process_step(self, result) -> None:
+        """Store reward and done flags of an env step; clear the caches of envs that reset."""
+        t = self.storage.step
+        terminated = torch.as_tensor(np.asarray(result.terminated), dtype=torch.bool)
+        truncated = torch.as_tensor(np.asarray(result.truncated), dtype=torch.bool)
+        rewards = torch.as_tensor(np.asarray(result.reward), dtype=torch.float32).clone()
+        rewards += self.cfg.gamma * self.storage.values[:, t] * truncated.float()   # timeout bootstrap
+        dones = terminated | truncated
+        self.storage.add(rewards=rewards, dones=dones)
+        self.storage.advance()
+        if dones.any():
+            self.cache.reset(dones)
+        # A reset inside the segment starts a new episode at the next frame; at a rollout boundary
+        # the (now cleared) prefix already separates the episodes.
+        self.episode_start = dones.clone() if self.storage.step < self.storage.num_steps else \
+            torch.zeros_like(dones)
+
+    @torch.no_grad()
+    def finish_rollout(self, obs) -> None:
+        """Bootstrap from the observation after the last step; compute GAE."""
+        prop, ref, critic = _tensors(obs.prop, obs.ref, obs.critic)
+        prop_n, ref_n = self.model.normalize(prop, ref)
+        last_values = self.critic(self.critic.normalize(critic))
+        self.storage.finish(prop_n, ref_n, last_values, self.cfg.gamma, self.cfg.lam,
+                            self.cfg.normalize_advantages)
+
+    # -- update ----------------------------------------------------------------------------
+    def evaluate(self, b: dict) -> dict:
+        """Recompute a minibatch of whole segments: log-probs, entropy, values, world-model terms."""
+        m, t = self.model, self.storage.num_steps
+        z_all = m.encode(b["ref"])                                  # (n, T + 1, 64)
+        z = z_all[:, :t]
+        out = m.core_sequence(b["prop"][:, :t], b["prev_action"], z, b["prefix"],
+                              b["episode_start"], b["positions"])
+        std = torch.exp(m.log_std).expand_as(out.action_mean)
+        recon, z_cycle = m.reconstruction(z)
+        alive = ~b["dones"]                                         # next-step terms: same episode
+        state_err = ((out.next_prop - b["prop"][:, 1:]) ** 2).mean(-1)
+        nll = -gmm_log_prob(z_all[:, 1:].detach(), out.gmm_logits, out.gmm_mean,
+                            out.gmm_log_sigma) / m.cfg.latent_dim
+        return {
+            "log_prob": gaussian_log_prob(b["actions"], out.action_mean, std),
+            "entropy": (0.5 + 0.5 * math.log(2 * math.pi) + torch.log(std)).sum(-1),
+            "mean": out.action_mean, "std": std,
+            "value": self.critic(b["critic"]),
+            "recon": F.mse_loss(recon, b["ref_clean"]),
+            "cycle": F.mse_loss(z_cycle, z),
+            "state": _masked_mean(state_err, alive),
+            "behavior": _masked_mean(nll, alive),
+        }
+
+    def update(self) -> dict:
+        """`num_epochs` passes of `num_minibatches` env-minibatches; returns mean statistics."""
+        cfg = self.cfg
+        sums: dict[str, float] = {}
+        count = 0
+        for _ in range(cfg.num_epochs):
+            for b in self.storage.minibatches(cfg.num_minibatches, self.generator):
+                e = self.evaluate(b)
+                with torch.no_grad():
+                    kl = gaussian_kl(b["action_mean"], b["action_std"], e["mean"], e["std"]).mean()
+                if cfg.schedule == "adaptive" and cfg.desired_kl > 0:
+                    self._adapt_learning_rate(kl.item())
+                ratio = torch.exp(e["log_prob"] - b["log_probs"])
+                adv = b["advantages"]
+                surrogate = torch.max(-adv * ratio,
+                                      -adv * ratio.clamp(1 - cfg.clip_param, 1 + cfg.clip_param)).mean()
+                v_clipped = b["values"] + (e["value"] - b["values"]).clamp(-cfg.clip_param, cfg.clip_param)
+                value_loss = torch.max((e["value"] - b["returns"]) ** 2,
+                                       (v_clipped - b["returns"]) ** 2).mean()
+                entropy = e["entropy"].mean()
+                loss = (surrogate + cfg.value_loss_coef * value_loss - cfg.entropy_coef * entropy
+                        + cfg.recon_coef * e["recon"] + cfg.cycle_coef * e["cycle"]
+                        + cfg.state_coef * e["state"] + cfg.behavior_coef * e["behavior"])
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.parameters, cfg.max_grad_norm)
+                self.optimizer.step()
+                stats = {"loss/surrogate": surrogate, "loss/value": value_loss, "loss/entropy": entropy,
+                         "loss/recon": e["recon"], "loss/cycle": e["cycle"], "loss/state": e["state"],
+                         "loss/behavior": e["behavior"], "policy/kl": kl,
+                         "policy/clip_fraction": ((ratio - 1).abs() > cfg.clip_param).float().mean()}
+                for k, v in stats.items():
+                    sums[k] = sums.get(k, 0.0) + float(v.detach())
+                count += 1
+        out = {k: v / max(count, 1) for k, v in sums.items()}
+        out["policy/learning_rate"] = self.learning_rate
+        out["policy/action_std"] = float(torch.exp(self.model.log_std.detach()).mean())
+        return out
+
+    def _adapt_learning_rate(self, kl: float) -> None:
+        cfg = self.cfg
+        if kl > 2.0 * cfg.desired_kl:
+            self.learning_rate = max(cfg.lr_min, self.learning_rate / cfg.lr_factor)
+        elif 0.0 < kl < 0.5 * cfg.desired_kl:
+            self.learning_rate = min(cfg.lr_max, self.learning_rate * cfg.lr_factor)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate
+
+    @torch.no_grad()
+    def recompute_log_probs(self) -> torch.Tensor:
+        """(N, T) log-probs of the stored actions recomputed in sequence mode (for checks)."""
+        return self.evaluate(self.storage.minibatch(torch.arange(self.num_envs)))["log_prob"]
+
+    # -- checkpoints -----------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict(), "learning_rate": self.learning_rate,
+                "cache": {k: v.clone() for k, v in self.cache.state_dict().items()},
+                "episode_start": self.episode_start.clone(),
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.optimizer.load_state_dict(d["optimizer"])
+        self.learning_rate = d["learning_rate"]
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate
+        self.cache = KVCache.from_state_dict({k: v.clone() for k, v in d["cache"].items()})
+        self.episode_start = d["episode_start"].clone()
+        self.generator.set_state(d["generator"])
+
+
+def _tensors(*arrays) -> tuple[torch.Tensor, ...]:
+    """float32 tensors copied from numpy (envs may reuse their observation buffers)."""
+    return tuple(torch.tensor(np.asarray(a), dtype=torch.float32) for a in arrays)
