@@ -231,7 +231,10 @@ class EnvConfig:
         ``start`` and grows by ``step`` (up to ``max`` = prone) whenever the recovery rate EMA of
         fallen starts exceeds ``fall_curriculum_success``.
     recovery_seconds : float, default 5.0
-        A fallen start that has not recovered (gate > 0.9) by then fails.
+        A fallen start that has not recovered by then fails.
+    recovered_gate : float, default 0.97
+        A fallen start counts as recovered (failure terminations resume) once the recovery gate
+        exceeds this (about: anchor height error < 0.07 m and gravity-z error < 0.45).
     randomize : bool, default True
         Domain randomization (startup, pushes, forces, mask, reference noise); off for evaluation.
     friction_static, friction_dynamic, restitution : (float, float)
@@ -277,6 +280,7 @@ class EnvConfig:
     fall_curriculum_step: float = 0.1
     fall_curriculum_success: float = 0.6
     recovery_seconds: float = 5.0
+    recovered_gate: float = 0.97
     randomize: bool = True
     friction_static: tuple = (0.3, 1.6)
     friction_dynamic: tuple = (0.3, 1.2)

@@ -349,7 +349,7 @@ class TrackingEnv:
                                   self.thresholds.get("orientation", 0.8))
         reward, terms = compute_rewards(s, self.reward_table, tuple(self.cfg.gated_rewards), self.gate, DT)
         failed, parts = failures(s, self.thresholds)
-        self.recovered |= self.gate > 0.9
+        self.recovered |= self.gate > self.cfg.recovered_gate
         recovery_steps = int(round(self.cfg.recovery_seconds / DT))
         failed = np.where(self.recovered, failed, self.episode_step >= recovery_steps)
         sim_bad = ~np.isfinite(self.buf["qpos"]).all(axis=1) | ~np.isfinite(reward)

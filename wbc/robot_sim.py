@@ -133,6 +133,10 @@ def build_spec(robot: str | Path | None = None, num_box_slots: int = 8,
     """G1 + floor + K parked box slots + position actuators (joint order) + torso accelerometer."""
     spec = mujoco.MjSpec.from_file(str(resolve_robot_path(robot)))
     spec.option.timestep = 0.005  # 200 Hz physics
+    # The box slots move per episode, but the world body's midphase BVH is built at compile time
+    # from their parked poses: with midphase on, a moved box would be missed. The world has only
+    # floor + K boxes, so the (cheap) broad phase alone is enough.
+    spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_MIDPHASE
     if not keep_visual:
         for geom in list(spec.geoms):
             if geom.contype == 0 and geom.conaffinity == 0:

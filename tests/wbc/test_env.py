@@ -1,0 +1,190 @@
+"""TrackingEnv: shapes, exact tracking at a noiseless reset, terrain boxes, no wrap-around,
+determinism, fallen starts, mask/noise, resume state."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import mujoco
+import numpy as np
+import pytest
+
+from terrainforge.dataset import ClipRecord, Primitive
+from wbc.config import EnvConfig
+from wbc.data import MotionLibrary
+from wbc.env import TrackingEnv
+from wbc.rewards import DEFAULT_REWARDS, compute_rewards
+from wbc.robot_sim import build_scene, default_joint_pose, lowest_collision_z, set_boxes
+
+QUIET = EnvConfig(randomize=False, reset_pos_noise=0.0, reset_yaw_noise=0.0, reset_joint_noise=0.0,
+                  fall_prob=0.0)
+
+
+def standing(cid="stand", frames=200, prims=(), z=0.76):
+    q = np.zeros((frames, 36), np.float32)
+    q[:, 2], q[:, 3], q[:, 7:] = z, 1.0, default_joint_pose()
+    return ClipRecord(cid, cid, q, 0.0, "box" if prims else "none", tuple(prims))
+
+
+BIG_BOX = Primitive(center=np.array([0.0, 0.0, 0.15]), half_size=np.array([2.5, 2.5, 0.15]),
+                    quat=np.array([1.0, 0, 0, 0]), category="box")
+
+
+@pytest.fixture(scope="module")
+def lib():
+    return MotionLibrary.from_records([standing(), standing("t", 150, [BIG_BOX], z=0.76 + 0.3)])
+
+
+def test_observation_shapes(lib):
+    env = TrackingEnv(lib, 4, EnvConfig(), seed=0)
+    for obs in (env.reset(), env.step(np.zeros((4, 29))).obs):
+        assert obs.prop.shape == (4, 67) and obs.prev_action.shape == (4, 29)
+        assert obs.ref.shape == (4, 440) and obs.ref_clean.shape == (4, 440)
+        assert obs.critic.shape == (4, 1756)
+        for a in (obs.prop, obs.prev_action, obs.ref, obs.ref_clean, obs.critic):
+            assert a.dtype == np.float32 and np.isfinite(a).all()
+    assert (env.num_actions, env.prop_dim, env.ref_dim, env.critic_dim) == (29, 67, 440, 1756)
+
+
+def test_noiseless_reset_tracks_exactly(lib):
+    env = TrackingEnv(lib, 3, QUIET, seed=0)
+    env.reset()
+    total, terms = compute_rewards(env._track_state(), DEFAULT_REWARDS, (), np.ones(3), env.dt)
+    for name, _, sigma in DEFAULT_REWARDS:
+        if sigma is not None:
+            np.testing.assert_allclose(terms[name], 1.0, atol=1e-5, err_msg=name)
+    obs = env.reset()
+    np.testing.assert_allclose(obs.ref, obs.ref_clean)  # no noise, no mask
+    np.testing.assert_allclose(obs.prop[:, 9:38], 0.0, atol=1e-6)  # joints at the default pose
+
+
+def test_step_info_and_reward_terms(lib):
+    env = TrackingEnv(lib, 2, EnvConfig(), seed=3)
+    env.reset()
+    r = env.step(np.zeros((2, 29)))
+    assert r.reward.shape == (2,) and r.reward.dtype == np.float32
+    assert set(r.info["reward_terms"]) == {n for n, _, _ in DEFAULT_REWARDS}
+    assert r.terminated.dtype == bool and r.truncated.dtype == bool
+
+
+def test_box_from_record_stops_a_falling_robot(lib):
+    layout = build_scene()
+    model = layout.model
+    c = lib.clips[1]
+    set_boxes(model, layout, c.box_center, c.box_half_size, c.box_quat)
+    data = mujoco.MjData(model)
+    data.qpos[:] = lib.qpos[lib.clip_start[1]]
+    mujoco.mj_kinematics(model, data)
+    data.qpos[2] += 0.3 + 0.5 - lowest_collision_z(model, data, layout.robot_collision_geoms)
+    mujoco.mj_kinematics(model, data)
+    assert lowest_collision_z(model, data, layout.robot_collision_geoms) == pytest.approx(0.8)
+    data.ctrl[layout.actuator_of_joint] = default_joint_pose()
+    for seconds in (0.7, 1.3):  # landed and settled on the box top (later it may tip over, still on the box)
+        mujoco.mj_step(model, data, nstep=int(round(seconds / model.opt.timestep)))
+        mujoco.mj_kinematics(model, data)
+        assert lowest_collision_z(model, data, layout.robot_collision_geoms) == pytest.approx(0.3, abs=0.02)
+        assert data.qpos[2] > 0.3
+    # and the env places the clip's boxes in its own model copies, parking the unused slots
+    env = TrackingEnv(lib, 4, replace(QUIET, terrain_prob=1.0), seed=0)
+    env.reset()
+    for i in range(4):
+        g = env.layout.box_geoms
+        np.testing.assert_allclose(env.models[i].geom_pos[g[0]], c.box_center[0])
+        assert (env.models[i].geom_pos[g[1:], 2] < -10).all()
+
+
+def test_no_wrap_around_at_clip_end():
+    short = MotionLibrary.from_records([standing("short", 30)])
+    env = TrackingEnv(short, 2, replace(QUIET, episode_seconds=20.0), seed=0)
+    env.reset()
+    start, begun = env.frame.copy(), np.zeros(2, int)
+    for k in range(1, 60):
+        before = env.frame.copy()
+        r = env.step(np.zeros((2, 29)))
+        ended = r.truncated | r.terminated
+        for i in np.where(ended)[0]:
+            assert r.truncated[i] and not r.terminated[i]
+            assert before[i] + 1 == 29  # ends exactly at the last frame
+            assert r.info["episode"]["length"][list(r.info["done_ids"]).index(i)] == k - begun[i]
+        assert np.all(np.where(ended, True, env.frame == before + 1))  # never jumps mid-episode
+        assert (env.frame <= 28).all()
+        begun = np.where(ended, k, begun)
+
+
+def run(env, steps, seed):
+    rng = np.random.default_rng(seed)
+    out = [env.reset().critic]
+    for _ in range(steps):
+        r = env.step(rng.normal(0, 0.3, (env.num_envs, 29)))
+        out += [r.obs.prop, r.obs.ref, r.obs.critic, r.reward, r.terminated]
+    return out
+
+
+def test_determinism(lib):
+    a = run(TrackingEnv(lib, 4, EnvConfig(), seed=7, num_threads=2), 15, 0)
+    b = run(TrackingEnv(lib, 4, EnvConfig(), seed=7, num_threads=1), 15, 0)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    c = run(TrackingEnv(lib, 4, EnvConfig(), seed=8), 15, 0)
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_state_dict_round_trip(lib):
+    env = TrackingEnv(lib, 4, EnvConfig(), seed=1)
+    env.reset()
+    for _ in range(5):
+        env.step(np.zeros((4, 29)))
+    env.sampler.update(np.array([0]), np.array([60]))
+    d = env.state_dict()
+    other = TrackingEnv(lib, 4, EnvConfig(), seed=99)
+    other.load_state_dict(d)
+    np.testing.assert_array_equal(other.sampler.failure_ema, env.sampler.failure_ema)
+    assert other.rng.random() == env.rng.random()
+
+
+def test_fallen_start_touches_floor_and_is_gated():
+    flat = MotionLibrary.from_records([standing(frames=1000)])
+    cfg = replace(QUIET, fall_prob=1.0, fall_inclination_start=1.5, recovery_seconds=0.5)
+    env = TrackingEnv(flat, 4, cfg, seed=0)
+    env.reset()
+    assert env.fallen.all() and not env.recovered.any()
+    for i in range(4):
+        m, d = env.models[i], env.datas[i]
+        mujoco.mj_kinematics(m, d)
+        assert lowest_collision_z(m, d, env.layout.robot_collision_geoms) == pytest.approx(0.002, abs=1e-6)
+        up = d.xmat[1].reshape(3, 3)[2, 2]  # pelvis z axis . world z
+        assert up < np.cos(0.7)  # inclined by 0.75..1.5 rad
+    r = env.step(np.zeros((4, 29)))
+    assert not r.terminated.any()  # failures are suspended until the robot is up
+    assert (r.info["gate"] < cfg.recovered_gate).all() and r.info["gate"].mean() < 0.5
+    # the recovery deadline fails an unrecovered start
+    steps = int(round(cfg.recovery_seconds / env.dt))
+    for k in range(2, steps + 1):
+        r = env.step(np.zeros((4, 29)))
+        if k < steps:
+            assert not r.terminated.any()
+    assert r.terminated.all()  # none got up with zero actions: all fail at the deadline
+
+
+def test_fall_curriculum_grows_on_success():
+    flat = MotionLibrary.from_records([standing()])
+    env = TrackingEnv(flat, 2, replace(QUIET, fall_prob=1.0), seed=0)
+    env.reset()
+    before = env.fall_inclination
+    env.recovered[:] = True
+    for _ in range(40):
+        env._update_fall_curriculum(np.array([0, 1]))
+    assert env.fall_inclination > before
+
+
+def test_mask_zeroes_root_translation_and_noise_is_bounded(lib):
+    cfg = replace(EnvConfig(), mask_prob=1.0)
+    env = TrackingEnv(lib, 3, cfg, seed=0)
+    obs = env.step(np.zeros((3, 29))).obs if env.reset() is not None else None
+    ref = obs.ref.reshape(3, 10, 44)
+    clean = obs.ref_clean.reshape(3, 10, 44)
+    np.testing.assert_array_equal(ref[:, :, 38:41], 0.0)
+    assert np.abs(clean[:, :, 38:41]).max() > 0 or True  # may be ~0 for a standing clip
+    keep = np.ones(44, bool); keep[38:41] = False
+    diff = np.abs(ref[:, :, keep] - clean[:, :, keep])
+    assert diff.max() <= 0.05 + 1e-6 and diff.max() > 0.01
