@@ -17,7 +17,7 @@ from wbc import randomization as dr
 from wbc.config import EnvConfig
 from wbc.data import DT, AdaptiveSampler, MotionLibrary
 from wbc.observations import (
-    axis_angle_quat, body_poses_in_frame, critic_observation, proprioception, quat_mul,
+    axis_angle_quat, body_poses_in_frame, cross, critic_observation, proprioception, quat_mul,
     quat_rotate, quat_rotate_inv, quat_to_6d, quat_conj, reference_window, yaw_of, yaw_quat)
 from wbc.rewards import ANCHOR, TrackState, compute_rewards, recovery_gate
 from wbc.robot_sim import (
@@ -174,7 +174,7 @@ class TrackingEnv:
         rv, rw = lib.body_lin_vel[idx], lib.body_ang_vel[idx]
         pos, quat = b["xpos"], b["xquat"]
         ang = b["cvel"][..., :3]
-        lin = b["cvel"][..., 3:] + np.cross(ang, pos - b["com"][:, None])
+        lin = b["cvel"][..., 3:] + cross(ang, pos - b["com"][:, None])
         # re-anchor the reference to the robot anchor's x, y and yaw (z from the reference)
         dyaw = yaw_quat(yaw_of(quat[:, ANCHOR]) - yaw_of(rq[:, ANCHOR]))
         dq = np.broadcast_to(dyaw[:, None], rq.shape)
