@@ -10,3 +10,31 @@ terrainforge_app = typer.Typer(help="Motion corpus -> Parquet motion-terrain dat
 # ---------------------------------------------------------------------------------- wbc ----
 wbc_app = typer.Typer(help="Train, evaluate and export the whole-body tracker.",
                       no_args_is_help=True, add_completion=False)
+
+
+@wbc_app.callback()
+def _wbc_group():
+    """Train, evaluate and export the whole-body tracker."""
+
+
+@wbc_app.command()
+def train(
+    data: str = typer.Option(..., "--data", help="Parquet dataset (file or folder of part files)."),
+    out: str = typer.Option("runs/g1", "--out", help="Run directory: checkpoints, log.csv, tb/."),
+    preset: str = typer.Option("paper", "--preset", help="Model size: paper | small | tiny."),
+    envs: int = typer.Option(None, "--envs", help="Parallel envs (default 64; a resumed run keeps its own)."),
+    iterations: int = typer.Option(1000, "--iterations", help="Total PPO iterations (--resume continues up to this)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its checkpoint."),
+    seed: int = typer.Option(None, "--seed", help="Random seed (default 0)."),
+    threads: int = typer.Option(2, "--threads", help="Torch and physics threads."),
+    save_every: int = typer.Option(50, "--save-every", help="Checkpoint every N iterations (and at the end)."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+):
+    """Train the behaviour world model tracker with PPO."""
+    from wbc.train import TrainError, train as run_training
+    try:
+        run_training(data, out, preset_name=preset, num_envs=envs, iterations=iterations, resume=resume,
+                     seed=seed, num_threads=threads, save_every=save_every, quiet=quiet)
+    except TrainError as error:
+        typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)

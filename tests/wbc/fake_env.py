@@ -33,6 +33,7 @@ class StepResult:
 
 class FakeTrackingEnv:
     num_actions, prop_dim, ref_dim, critic_dim = 29, 67, 440, 1756
+    resumes_episodes = True       # state_dict holds the whole episode state: resume is exact
 
     def __init__(self, library=None, num_envs: int = 8, cfg=None, seed: int = 0, num_threads: int = 1,
                  episode_length: int = 40, terminate_prob: float = 0.01):

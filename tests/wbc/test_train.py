@@ -1,0 +1,128 @@
+"""Training loop: resume exactness, logs and checkpoints, CLI errors, real-env smoke and learning."""
+
+import csv
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from fake_env import FakeTrackingEnv  # noqa: E402
+from typer.testing import CliRunner  # noqa: E402
+
+from wbc.train import TrainError, load_policy, train  # noqa: E402
+
+
+def _fake(num_envs, seed, num_threads):
+    return FakeTrackingEnv(num_envs=num_envs, seed=seed, episode_length=11, terminate_prob=0.05)
+
+
+def _run(out, iterations, resume=False):
+    return train(None, out, preset_name="tiny", num_envs=6, iterations=iterations, resume=resume,
+                 seed=3, num_threads=1, save_every=1, quiet=True, env_factory=_fake, log=lambda s: None)
+
+
+def test_resume_is_exact(tmp_path):
+    straight = _run(tmp_path / "straight", 4)
+    _run(tmp_path / "split", 2)
+    resumed = _run(tmp_path / "split", 4, resume=True)
+    assert resumed.iteration == straight.iteration == 4
+    for a, b in [(straight.model, resumed.model), (straight.critic, resumed.critic)]:
+        sa, sb = a.state_dict(), b.state_dict()
+        assert sa.keys() == sb.keys()
+        for k in sa:
+            assert torch.equal(sa[k], sb[k]), k
+    assert straight.ppo.learning_rate == resumed.ppo.learning_rate
+    rows = list(csv.DictReader(open(tmp_path / "split" / "log.csv")))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
+    straight_rows = list(csv.DictReader(open(tmp_path / "straight" / "log.csv")))
+    assert [r["loss/value"] for r in rows] == [r["loss/value"] for r in straight_rows]
+
+
+def test_checkpoints_logs_and_load_policy(tmp_path):
+    _run(tmp_path, 2)
+    assert (tmp_path / "checkpoint.pt").exists()
+    assert (tmp_path / "checkpoints" / "iter_000002.pt").exists()
+    header = next(csv.reader(open(tmp_path / "log.csv")))
+    for column in ("iteration", "perf/samples_per_s", "reward/mean_step", "episode/mean_length",
+                   "loss/surrogate", "loss/behavior", "policy/learning_rate"):
+        assert column in header
+    assert (tmp_path / "tb").is_dir()
+    policy = load_policy(tmp_path / "checkpoint.pt")
+    policy.reset(num_envs=2)
+    action = policy.act(np.zeros((2, 67), np.float32), np.zeros((2, 29), np.float32),
+                        np.zeros((2, 440), np.float32))
+    assert action.shape == (2, 29) and np.isfinite(action).all()
+    with pytest.raises(TrainError):
+        _run(tmp_path, 3)                                   # existing run without --resume
+
+
+def test_cli_reports_missing_and_wrong_datasets_without_traceback(tmp_path):
+    from cli import wbc_app
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    runner = CliRunner()
+    result = runner.invoke(wbc_app, ["train", "--data", str(tmp_path / "nope.parquet"),
+                                     "--out", str(tmp_path / "run"), "--quiet"])
+    assert result.exit_code == 1
+    assert "dataset not found" in result.output and "Traceback" not in result.output
+    bad = tmp_path / "bad.parquet"
+    pq.write_table(pa.table({"x": [1, 2, 3]}), bad)
+    result = runner.invoke(wbc_app, ["train", "--data", str(bad), "--out", str(tmp_path / "run"), "--quiet"])
+    assert result.exit_code == 1
+    assert "not a terrainforge dataset" in result.output and "Traceback" not in result.output
+
+
+# ------------------------------------------------------------------------------ real env --
+
+def _standing_dataset(path, seconds=4.0):
+    from terrainforge.dataset import ClipRecord, write_dataset
+    frames = int(seconds * 50)
+    qpos = np.zeros((frames, 36), np.float32)
+    qpos[:, 2] = 0.793
+    qpos[:, 3] = 1.0
+    record = ClipRecord(clip_id="stand", source="stand.npz", qpos=qpos, floor_z=0.0, category="none")
+    write_dataset([record], path, parameters={}, robot_hash="")
+    return path
+
+
+def _real_env_available():
+    try:
+        import wbc.env  # noqa: F401
+        from terrainforge.robot import g1_model_path  # noqa: F401
+        g1_model_path()
+        return True
+    except Exception:
+        return False
+
+
+needs_env = pytest.mark.skipif(not _real_env_available(), reason="wbc.env or the G1 model unavailable")
+
+
+@needs_env
+def test_wbc_train_tiny_on_standing_clip(tmp_path):
+    from cli import wbc_app
+    data = _standing_dataset(tmp_path / "stand.parquet")
+    result = CliRunner().invoke(wbc_app, ["train", "--data", str(data), "--out", str(tmp_path / "run"),
+                                          "--preset", "tiny", "--envs", "4", "--iterations", "2",
+                                          "--threads", "1", "--quiet"])
+    assert result.exit_code == 0, result.output
+    policy = load_policy(tmp_path / "run")
+    assert policy.model.cfg.width == 64
+
+
+@needs_env
+@pytest.mark.slow
+def test_learning_on_standing_clip(tmp_path):
+    """Tiny preset, short standing clip: return and episode length rise clearly in a few CPU minutes."""
+    data = _standing_dataset(tmp_path / "stand.parquet", seconds=10.0)
+    trainer = train(data, tmp_path / "run", preset_name="tiny", num_envs=32, iterations=60, seed=0,
+                    num_threads=2, save_every=1000, quiet=True, log=lambda s: None)
+    rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
+    def mean(key, part):
+        values = [float(r[key]) for r in part if r[key] != "nan"]
+        return np.mean(values)
+    early, late = rows[2:8], rows[-6:]
+    assert mean("reward/mean_step", late) > 1.3 * mean("reward/mean_step", early)
+    assert mean("episode/mean_length", late) > 1.3 * mean("episode/mean_length", early)
+    assert trainer.iteration == 60
