@@ -207,7 +207,7 @@ class AdaptiveSampler:
         self.failure_ema = (1.0 - self.alpha) * self.failure_ema + self.alpha * counts
 
     def state_dict(self) -> dict:
-        return {"failure_ema": self.failure_ema.copy()}
+        return {"failure_ema": self.failure_ema.tolist()}  # plain floats: safe for torch.load(weights_only=True)
 
     def load_state_dict(self, d: dict) -> None:
         ema = np.asarray(d["failure_ema"], np.float64)
