@@ -166,14 +166,14 @@ class Attention(nn.Module):
     def forward(self, x, prefix_k, prefix_v, mask, pos):
         """x (N, T, C); prefix k/v (N, H, P, D); mask (N, 1, T, P + T); pos (N, T).
 
-        Returns the output (N, T, C) and this segment's rotated keys and values (N, H, T, D).
+        Returns the output (N, T, C) and the keys and values attended over (N, H, P + T, D).
         """
         n, t, c = x.shape
         q, k, v = self.qkv(x).view(n, t, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
         q, k = rotary(q, pos, self.rope_base), rotary(k, pos, self.rope_base)
         keys, values = torch.cat([prefix_k, k], dim=2), torch.cat([prefix_v, v], dim=2)
         y = F.scaled_dot_product_attention(q, keys, values, attn_mask=mask)
-        return self.out(y.transpose(1, 2).reshape(n, t, c)), k, v
+        return self.out(y.transpose(1, 2).reshape(n, t, c)), keys, values
 
 
 class Block(nn.Module):
@@ -266,12 +266,11 @@ class BehaviorWorldModel(nn.Module):
         h = self.input(torch.cat([prop, prev_action, z], dim=-1))[:, None]          # (N, 1, C)
         pos = cache.pos[:, None]
         mask = torch.cat([cache.valid, torch.ones_like(cache.valid[:, :1])], dim=1)[:, None, None]
-        ks, vs = [], []
+        new_k, new_v = torch.empty_like(cache.k), torch.empty_like(cache.v)
         for i, block in enumerate(self.blocks):
-            h, k, v = block(h, cache.k[i], cache.v[i], mask, pos)
-            ks.append(torch.cat([cache.k[i], k], dim=2)[:, :, 1:])
-            vs.append(torch.cat([cache.v[i], v], dim=2)[:, :, 1:])
-        new = KVCache(torch.stack(ks), torch.stack(vs), mask[:, 0, 0, 1:].clone(), cache.pos + 1)
+            h, keys, values = block(h, cache.k[i], cache.v[i], mask, pos)
+            new_k[i], new_v[i] = keys[:, :, 1:], values[:, :, 1:]      # drop the oldest frame
+        new = KVCache(new_k, new_v, mask[:, 0, 0, 1:].clone(), cache.pos + 1)
         return self._heads(h[:, 0]), new
 
     def core_sequence(self, prop, prev_action, z, prefix: KVCache,
