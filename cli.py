@@ -7,6 +7,48 @@ import typer
 terrainforge_app = typer.Typer(help="Motion corpus -> Parquet motion-terrain dataset.",
                                no_args_is_help=True, add_completion=False)
 
+
+@terrainforge_app.command()
+def annotate(
+    paths: list[str] = typer.Argument(..., help="Motion files and folders (searched recursively)."),
+    out: str = typer.Option(..., "--out", "-o", help="Output .parquet file, or a folder for part files."),
+    config: str = typer.Option(None, "--config", help="TOML file overriding stage parameters."),
+    format: str = typer.Option(None, "--format", help="Force one input format (default: detect)."),
+    fps: float = typer.Option(None, "--fps", help="Frame rate of inputs that do not store one."),
+    robot: str = typer.Option(None, "--robot", help="G1 MJCF to use instead of the mjlab asset."),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
+    json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+):
+    """Reconstruct the support geometry of every clip and write the motion-terrain dataset."""
+    from terrainforge import commands
+    raise typer.Exit(commands.annotate(paths, out, config, format, fps, robot, quiet, json_out))
+
+
+@terrainforge_app.command()
+def inspect(data: str = typer.Argument(..., help="Dataset file or folder."),
+            json_out: bool = typer.Option(False, "--json", help="Print JSON.")):
+    """Per-clip table: frames, seconds, floor, category, primitives."""
+    from terrainforge import commands
+    raise typer.Exit(commands.inspect(data, json_out))
+
+
+@terrainforge_app.command()
+def export(data: str = typer.Argument(..., help="Dataset file or folder."),
+           clip: str = typer.Option(..., "--clip", help="Clip id (or a unique prefix, or its source path)."),
+           out: str = typer.Option(..., "--out", "-o", help="scene.xml (MuJoCo) or a mesh (.obj/.stl/.ply/.glb)."),
+           robot: str = typer.Option(None, "--robot", help="G1 MJCF for the scene.")):
+    """Write one clip's terrain as a MuJoCo scene (robot + floor + boxes) or a mesh file."""
+    from terrainforge import commands
+    raise typer.Exit(commands.export(data, clip, out, robot))
+
+
+@terrainforge_app.command()
+def params():
+    """Print the default stage parameters as TOML (edit and pass with --config)."""
+    from terrainforge import commands
+    typer.echo(commands.params_toml(), nl=False)
+
+
 # ---------------------------------------------------------------------------------- wbc ----
 wbc_app = typer.Typer(help="Train, evaluate and export the whole-body tracker.",
                       no_args_is_help=True, add_completion=False)

@@ -26,6 +26,8 @@ class ContactParams:
     """smoothing_window: Savitzky-Golay window (s); polyorder: its polynomial order.
     still_normal_speed / still_tangent_speed: speeds (m/s) below which a sample counts as still.
     decel: normal deceleration (m/s^2) that marks an impact; decel_window: how recent it must be (s).
+    decel_alignment: least cosine between the deceleration and the normal: a support stops motion
+        into it, so a body that stops moving sideways makes no contact on its down-facing side.
     max_displacement: drift (m) from the contact's start that ends it; slide_speed (m/s) likewise.
     min_duration: shortest contact kept (s).
     initial_band: at frame 0, samples this close (m) to the lowest sample are already in contact.
@@ -39,6 +41,7 @@ class ContactParams:
     still_normal_speed: float = 0.06
     still_tangent_speed: float = 0.06
     decel: float = 2.0
+    decel_alignment: float = 0.7
     decel_window: float = 0.2
     max_displacement: float = 0.03
     slide_speed: float = 0.15
@@ -99,9 +102,11 @@ def contact_onsets(vel: np.ndarray, acc: np.ndarray, nrm: np.ndarray, fps: float
     a_n = np.einsum("tki,tki->tk", acc, nrm)
     v_t = np.linalg.norm(vel - v_n[..., None] * nrm, axis=-1)
     still = (np.abs(v_n) < params.still_normal_speed) & (v_t < params.still_tangent_speed)
+    aligned = -a_n >= params.decel_alignment * np.linalg.norm(acc, axis=-1)
     width = max(1, int(round(params.decel_window * fps)))
     # maximum over [t - width + 1, t]: a trailing window
-    impact = maximum_filter1d(-a_n, size=width, axis=0, origin=(width - 1) // 2, mode="nearest")
+    impact = maximum_filter1d(np.where(aligned, -a_n, 0.0), size=width, axis=0,
+                              origin=(width - 1) // 2, mode="nearest")
     return still & (impact > params.decel), v_t
 
 

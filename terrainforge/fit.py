@@ -20,14 +20,16 @@ from terrainforge.geometry import min_area_rectangle
 class FitParams:
     """up_cos: clusters whose mean support normal has z above this are horizontal supports.
     padding: margin (m) added around the points in the tangent plane (a contact patch is not a point).
-    cell: occupancy cell (m) used to measure empty space; min_fill: least occupied share of a box
-    before it is split; max_depth: deepest recursion; slab_thickness: depth (m) of non-horizontal boxes;
+    A cluster is split in two where one cut along a principal axis leaves two rectangles whose area
+    is at most `split_ratio` of the whole and at least `min_empty_area` (m^2) smaller (two feet side
+    by side on one tread leave too little empty space to be split).
+    max_depth: deepest recursion; slab_thickness: depth (m) of non-horizontal boxes;
     min_points: smallest part a split may leave."""
 
     up_cos: float = 0.8
     padding: float = 0.02
-    cell: float = 0.05
-    min_fill: float = 0.45
+    split_ratio: float = 0.7
+    min_empty_area: float = 0.04
     max_depth: int = 4
     slab_thickness: float = 0.1
     min_points: int = 6
@@ -60,24 +62,20 @@ def tangent_frame(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return np.stack([x, np.cross(normal, x), normal], axis=1)
 
 
-def fill_ratio(uv: np.ndarray, lo: np.ndarray, hi: np.ndarray, cell: float) -> float:
-    """Share of the rectangle's cells that hold a point or touch one that does."""
-    shape = np.maximum(np.ceil((hi - lo) / cell).astype(int), 1)
-    grid = np.zeros(shape + 2, bool)
-    idx = np.clip(((uv - lo) / cell).astype(int), 0, shape - 1) + 1
-    grid[idx[:, 0], idx[:, 1]] = True
-    dilated = grid.copy()
-    for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        dilated |= np.roll(np.roll(grid, dx, 0), dy, 1)
-    return float(dilated[1:-1, 1:-1].mean())
-
-
-def split_index(coord: np.ndarray) -> float:
-    """Where to cut points along one axis: the middle of the widest gap."""
-    ordered = np.sort(coord)
-    gaps = np.diff(ordered)
-    k = int(np.argmax(gaps))
-    return float((ordered[k] + ordered[k + 1]) / 2)
+def best_cut(uv: np.ndarray, min_points: int) -> tuple[int, float, float]:
+    """(axis, cut value, summed area of the two parts' rectangles) of the best axis-aligned cut."""
+    best = (0, 0.0, np.inf)
+    for axis in (0, 1):
+        order = np.argsort(uv[:, axis], kind="stable")
+        ordered = uv[order]
+        for k in range(min_points, len(uv) - min_points + 1):
+            if ordered[k - 1, axis] == ordered[k, axis]:
+                continue
+            a, b = ordered[:k], ordered[k:]
+            area = np.prod(np.ptp(a, axis=0)) + np.prod(np.ptp(b, axis=0))
+            if area < best[2]:
+                best = (axis, float((ordered[k - 1, axis] + ordered[k, axis]) / 2), float(area))
+    return best
 
 
 def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
@@ -87,19 +85,19 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
     support /= np.linalg.norm(support)
     horizontal = support[2] > params.up_cos
     if horizontal:
-        center_xy, half_xy, angle = min_area_rectangle(points[:, :2])
+        _, _, angle = min_area_rectangle(points[:, :2])
+        angle = (angle + np.pi / 2) % np.pi - np.pi / 2   # a box's yaw is defined modulo pi
         c, s = np.cos(angle), np.sin(angle)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     else:
         rotation = tangent_frame(points, support)
     local = (points - points.mean(axis=0)) @ rotation
     lo, hi = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
-    if depth < params.max_depth and len(members) >= 2 * params.min_points and \
-            fill_ratio(local[:, :2], lo, hi, params.cell) < params.min_fill:
-        axis = int(np.argmax(hi - lo))
-        cut = split_index(local[:, axis])
-        left, right = members[local[:, axis] <= cut], members[local[:, axis] > cut]
-        if min(len(left), len(right)) >= params.min_points:
+    if depth < params.max_depth and len(members) >= 2 * params.min_points:
+        whole = float(np.prod(hi - lo))
+        axis, cut, parts = best_cut(local[:, :2], params.min_points)
+        if parts <= params.split_ratio * whole and whole - parts >= params.min_empty_area:
+            left, right = members[local[:, axis] <= cut], members[local[:, axis] > cut]
             return (fit_cluster(contacts, left, floor_z, params, depth + 1) +
                     fit_cluster(contacts, right, floor_z, params, depth + 1))
     lo, hi = lo - params.padding, hi + params.padding

@@ -17,3 +17,10 @@ def real_motions_dir() -> Path:
         pytest.skip(f"real motion clips not found at {path} (expected ../shared/data/motions "
                     "next to the repository)")
     return path
+
+
+@pytest.fixture(scope="session")
+def g1_model():
+    """The G1 MuJoCo model (downloaded once into the user cache)."""
+    from terrainforge.robot import load_robot
+    return load_robot()

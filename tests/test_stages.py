@@ -1,0 +1,139 @@
+"""Each pipeline stage on constructed inputs with known answers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from constructed import STAND_HEIGHT, hop_onto, slow_hover
+from terrainforge.cluster import ClusterParams, cluster_contacts
+from terrainforge.contact import Contacts, detect_contacts
+from terrainforge.expand import ExpandParams, expand_box
+from terrainforge.fit import FitParams, fit_boxes
+from terrainforge.floor import estimate_floor
+from terrainforge.geometry import polygon_iou, rectangle_polygon
+from terrainforge.penetration import PenetrationParams, RobotVolume, filter_penetrating
+from terrainforge.replay import replay
+
+
+def cloud(points, normals=None, link="left_foot", first=0, last=10) -> Contacts:
+    points = np.asarray(points, float)
+    n = len(points)
+    normals = np.tile([0.0, 0.0, -1.0], (n, 1)) if normals is None else np.asarray(normals, float)
+    names = ("left_foot", "pelvis", "left_hand")
+    return Contacts(points, normals, np.full(n, names.index(link)), np.arange(n),
+                    np.full(n, first), np.full(n, last), names)
+
+
+def grid(x0, x1, y0, y1, z, step=0.03):
+    xs, ys = np.meshgrid(np.arange(x0, x1 + 1e-9, step), np.arange(y0, y1 + 1e-9, step))
+    return np.stack([xs.ravel(), ys.ravel(), np.full(xs.size, z)], axis=1)
+
+
+# ------------------------------------------------------------------------------- contact ----
+
+def test_landing_detected_at_the_landing_frame(g1_model):
+    motion = hop_onto(0.3)                       # lands at frame 50 + 30 = 80
+    contacts = detect_contacts(replay(motion, g1_model))
+    feet = np.isin(np.array(contacts.link_names)[contacts.link], ["left_foot", "right_foot"])
+    landed = feet & (contacts.first_frame > 0)
+    assert landed.sum() > 20
+    assert np.all(np.abs(contacts.first_frame[landed] - 80) <= 3)
+    soles = contacts.position[landed & (contacts.normal[:, 2] < -0.9)]
+    assert np.allclose(soles[:, 2], 0.3, atol=0.005)
+
+
+def test_slow_hover_is_not_a_contact(g1_model):
+    contacts = detect_contacts(replay(slow_hover(0.3), g1_model))
+    # only the initial stance on the floor: nothing starts once the robot leaves it gently
+    assert np.all(contacts.first_frame == 0)
+
+
+def test_floor_height_is_estimated_not_assumed(g1_model):
+    motion = hop_onto(0.0)
+    motion.qpos[:, 2] += 0.037                   # the whole clip 3.7 cm higher
+    rep = replay(motion, g1_model)
+    assert estimate_floor(detect_contacts(rep), rep) == pytest.approx(0.037, abs=0.005)
+
+
+# ------------------------------------------------------------------------------- cluster ----
+
+def test_two_surfaces_ten_centimetres_apart_are_separated():
+    low = grid(0.0, 0.3, 0.0, 0.3, 0.20)
+    high = grid(0.31, 0.6, 0.0, 0.3, 0.30)       # touching in plan, 10 cm higher
+    labels = cluster_contacts(cloud(np.vstack([low, high])), ClusterParams())
+    assert len(set(labels[: len(low)])) == 1 and len(set(labels[len(low):])) == 1
+    assert labels[0] != labels[-1] and labels.min() >= 0
+
+
+def test_two_feet_on_one_tread_join():
+    left, right = grid(0.0, 0.2, 0.05, 0.12, 0.15), grid(0.0, 0.2, -0.12, -0.05, 0.15)
+    labels = cluster_contacts(cloud(np.vstack([left, right])))
+    assert set(labels) == {0}
+
+
+# ----------------------------------------------------------------------------------- fit ----
+
+def test_known_box_recovered_from_noisy_samples():
+    rng = np.random.default_rng(3)
+    yaw, half = 0.4, np.array([0.3, 0.2])
+    local = rng.uniform(-1, 1, (400, 2)) * half
+    c, s = np.cos(yaw), np.sin(yaw)
+    xy = local @ np.array([[c, s], [-s, c]]) + [1.0, -0.5]
+    pts = np.column_stack([xy, 0.25 + rng.normal(0, 0.003, len(xy))])
+    contacts = cloud(pts)
+    fits = fit_boxes(contacts, np.zeros(len(pts), int), floor_z=0.0, params=FitParams(padding=0.0))
+    assert len(fits) == 1
+    box = fits[0]
+    assert box.center[2] + box.half_size[2] == pytest.approx(0.25, abs=0.003)
+    assert box.center[2] - box.half_size[2] == pytest.approx(0.0, abs=1e-6)
+    angle = np.arctan2(box.rotation[1, 0], box.rotation[0, 0])
+    got = rectangle_polygon(box.center[:2], box.half_size[:2], angle)
+    assert polygon_iou(got, rectangle_polygon([1.0, -0.5], half, yaw)) > 0.9
+
+
+def test_l_shaped_points_split_into_two_boxes():
+    arm1 = grid(0.0, 0.8, 0.0, 0.2, 0.2)
+    arm2 = grid(0.0, 0.2, 0.23, 0.8, 0.2)
+    pts = np.vstack([arm1, arm2])
+    fits = fit_boxes(cloud(pts), np.zeros(len(pts), int), floor_z=0.0)
+    assert len(fits) == 2
+    covered = sum(np.prod(2 * f.half_size[:2]) for f in fits)
+    assert covered < 0.5 * 0.8 * 0.8            # far less than the L's bounding square
+
+
+# -------------------------------------------------------------------------------- expand ----
+
+def test_expansion_stops_at_the_robot(g1_model):
+    rep = replay(hop_onto(0.0, distance=0.0), g1_model)     # hops in place on the floor
+    pts = grid(1.0, 1.1, -0.3, 0.3, 0.3)       # a box top 1 m in front, wider than the stance
+    contacts = cloud(pts)
+    fit = fit_boxes(contacts, np.zeros(len(pts), int), floor_z=0.0, params=FitParams(padding=0.0))[0]
+    volume = RobotVolume.from_replay(rep, contacts.link_names)
+    grown = expand_box(fit, volume, contacts, 0.0, ExpandParams(max_growth=2.0, iterations=20))
+    extent_x = np.abs(grown.rotation[0]) @ grown.half_size
+    lo_x, hi_x = grown.center[0] - extent_x, grown.center[0] + extent_x
+    # the robot occupies x in about [-0.08, 0.17] (feet and torso around the origin): the -x face
+    # stops short of it, the other faces run to the limit
+    robot_front = max((np.maximum(volume.seg_a[:, 0], volume.seg_b[:, 0]) + volume.radius)
+                      [(np.minimum(volume.seg_a[:, 2], volume.seg_b[:, 2]) - volume.radius) < 0.3])
+    assert lo_x == pytest.approx(robot_front - ExpandParams().tolerance, abs=0.01)
+    assert hi_x == pytest.approx(pts[:, 0].max() + 2.0, abs=1e-6)
+
+
+# ---------------------------------------------------------------------------- penetration ----
+
+def test_points_inside_the_robot_are_discarded(g1_model):
+    rep = replay(hop_onto(0.0), g1_model)
+    inside = [0.0, 0.0, STAND_HEIGHT - 0.08]     # the pelvis sphere's centre
+    outside = [2.0, 2.0, 0.3]
+    kept = filter_penetrating(cloud([inside, outside], link="left_hand"), rep, 0.0, PenetrationParams())
+    assert len(kept) == 1 and np.allclose(kept.position[0], outside)
+
+
+def test_a_support_the_robot_later_passes_through_is_discarded(g1_model):
+    rep = replay(hop_onto(0.3), g1_model)       # the robot flies over x in (0, 1)
+    below_flight = [0.5, 0.0, 0.45]              # a 'step' under the flight path at mid-hop
+    aside = [0.5, 1.0, 0.45]
+    kept = filter_penetrating(cloud([below_flight, aside], first=0, last=5), rep, 0.0)
+    assert len(kept) == 1 and np.allclose(kept.position[0], aside)
