@@ -132,8 +132,8 @@ def test_points_inside_the_robot_are_discarded(g1_model):
 
 
 def test_a_support_the_robot_later_passes_through_is_discarded(g1_model):
-    rep = replay(hop_onto(0.3), g1_model)       # the robot flies over x in (0, 1)
-    below_flight = [0.5, 0.0, 0.45]              # a 'step' under the flight path at mid-hop
-    aside = [0.5, 1.0, 0.45]
-    kept = filter_penetrating(cloud([below_flight, aside], first=0, last=5), rep, 0.0)
+    rep = replay(hop_onto(0.3), g1_model)       # the soles pass x = 0.5 at z = 0.55 mid-hop
+    above_flight = [0.5, 0.1, 0.62]              # outside the robot, but its solid is flown through
+    aside = [0.5, 1.0, 0.62]
+    kept = filter_penetrating(cloud([above_flight, aside], first=0, last=5), rep, 0.0)
     assert len(kept) == 1 and np.allclose(kept.position[0], aside)
