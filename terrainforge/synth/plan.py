@@ -76,6 +76,7 @@ class _PelvisKey:
     z: float | None          # None: automatic height above the reference foot
     rpy: np.ndarray
     ref: str                 # 'left' | 'right' | 'both' (for automatic height)
+    land: bool = False       # height reaches this key with a landing profile (sharp deceleration)
 
 
 @dataclass
@@ -207,11 +208,13 @@ class Timeline:
             self.hold(settle)
         return self
 
-    def pelvis_to(self, xyz, rpy, duration: float) -> "Timeline":
-        """Explicit pelvis pose at the end of `duration` (z absolute)."""
+    def pelvis_to(self, xyz, rpy, duration: float, land: bool = False) -> "Timeline":
+        """Explicit pelvis pose at the end of `duration` (z absolute). With `land` the height
+        follows `landing_profile` (late speed peak, sharp deceleration at the key: sitting down
+        onto a seat) instead of min-jerk."""
         self.t += duration
         self.keys.append(_PelvisKey(self.t, np.asarray(xyz, float)[:2].copy(), float(xyz[2]),
-                                    np.asarray(rpy, float).copy(), "both"))
+                                    np.asarray(rpy, float).copy(), "both", land))
         return self
 
     def add_contact(self, link: str, support, t0: float, t1: float) -> None:
@@ -264,10 +267,12 @@ class Timeline:
         for j in range(len(self.keys) - 1):
             a, b = self.keys[j], self.keys[j + 1]
             sel = (time >= a.t) & (time <= b.t + 1e-9)
-            s = min_jerk((time[sel] - a.t) / max(b.t - a.t, 1e-9))[:, None]
+            u = (time[sel] - a.t) / max(b.t - a.t, 1e-9)
+            s = min_jerk(u)[:, None]
+            sz = landing_profile(u, 2.5, 2.0) if b.land else s[:, 0]
             pel_xy[sel] = a.xy + (b.xy - a.xy) * s
             pel_rpy[sel] = a.rpy + (b.rpy - a.rpy) * s
-            pel_z[sel] = key_z[j] + (key_z[j + 1] - key_z[j]) * s[:, 0]
+            pel_z[sel] = key_z[j] + (key_z[j + 1] - key_z[j]) * sz
         if len(self.keys) == 1:
             pel_xy[:] = self.keys[0].xy
             pel_rpy[:] = self.keys[0].rpy
@@ -313,12 +318,14 @@ class Timeline:
         """Sole point (N, 3), yaw (N,) and pitch (N,) of swing `s` at phases `u` in (0, 1).
 
         The heel rises first (toe-off: the foot pitches toes-down by up to `self.toe_off` rad
-        while the toe stays above its support), the foot is flat again before it descends."""
+        while the toe stays above its support), the foot is flat again by the apex."""
         h0, h1, ta, tb = self.swing_timing(s)
         t_peak = 0.18
-        t_flat = tb + 0.55 * (1.0 - tb)
+        # toes-down pitch peaks early (heel rise while the toe leaves its support) and is back to
+        # flat by the apex, so the toes never dip towards an edge ahead
+        t_flat = max(ta, t_peak + 0.15)
         pitch = self.toe_off * np.where(u < t_peak, min_jerk(u / t_peak),
-                                        1.0 - min_jerk((u - tb) / (t_flat - tb)))
+                                        1.0 - min_jerk((u - t_peak) / (t_flat - t_peak)))
         horiz = min_jerk((u - h0) / (h1 - h0))
         rise = min_jerk(u / ta)
         fall = landing_profile((u - tb) / (1.0 - tb))
