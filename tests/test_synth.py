@@ -63,3 +63,100 @@ def test_plan_swing_lands_and_stays_still():
     vz = np.diff(z) * plan.fps
     assert vz[last - 8:last].min() < -0.1                          # still descending just before touchdown
     assert [c["support"] for c in plan.contacts] == ["floor"] * 3
+
+
+# ---------------------------------------------------------------- committed example clips
+from pathlib import Path  # noqa: E402
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "motions"
+CLIPS = ("step_up_box", "climb_stairs", "sit_on_seat")
+
+
+def _example(name):
+    from terrainforge.loaders import load_motion
+    path = EXAMPLES / f"{name}.npz"
+    if not path.exists():
+        pytest.skip(f"{path} missing (run examples/make_examples.py)")
+    return load_motion(path).qpos, Terrain.from_json(EXAMPLES / f"{name}.terrain.json")
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_example_stance_soles_on_true_supports(name):
+    from terrainforge.synth.check import sole_points
+    qpos, terrain = _example(name)
+    assert qpos.shape[1] == 36 and terrain.meta["num_frames"] == len(qpos)
+    soles = sole_points(qpos)
+    feet = [c for c in terrain.meta["contacts"] if c["link"].endswith("_foot")]
+    assert feet
+    for c in feet:
+        k = 0 if c["link"].startswith("left") else 1
+        s = soles[k, c["first_frame"]:c["last_frame"] + 1]
+        top = terrain.floor_z if c["support"] == "floor" else terrain.boxes[c["support"]].top_face_height()
+        assert np.abs(s[:, 2] - top).max() < 5e-3, c
+        assert np.ptp(s, axis=0).max() < 2e-3, c                       # planted foot is still
+        if c["support"] != "floor":
+            assert terrain.boxes[c["support"]].contains_xy(s[:1, :2], margin=0.05)[0], c
+    assert soles[..., 2].min() > terrain.floor_z - 2e-3
+    # every raised support carries a foot (or the seat the hips), and the clip ends standing still
+    last = [c for c in feet if c["last_frame"] == len(qpos) - 1]
+    assert len(last) == 2 and min(c["last_frame"] - c["first_frame"] for c in last) >= 50
+
+
+def test_example_clips_end_on_raised_support():
+    for name, height in (("step_up_box", 0.2), ("climb_stairs", 0.6)):
+        qpos, terrain = _example(name)
+        ends = [c for c in terrain.meta["contacts"] if c["last_frame"] == len(qpos) - 1]
+        assert all(c["support"] != "floor" for c in ends)
+        assert min(terrain.boxes[c["support"]].top_face_height() for c in ends) >= height - 1e-6
+    _, stairs = _example("climb_stairs")
+    assert len(stairs.boxes) == 4 and {b.category for b in stairs.boxes} == {"stairs"}
+    assert all(b.corners()[:, 2].min() == pytest.approx(0.0) for b in stairs.boxes)
+
+
+def test_example_sit_rests_on_seat():
+    from terrainforge.synth.motions import seat_distances
+    qpos, terrain = _example("sit_on_seat")
+    assert terrain.boxes[0].category == "chair"
+    a, b = terrain.meta["seated_frames"]
+    assert b - a >= 75                                                 # seated >= 1.5 s
+    d = seat_distances(qpos[a:b + 1], terrain)                        # pelvis, hips, thighs
+    assert d.min() > -5e-3 and np.abs(d.min(axis=1)).max() < 3e-3     # resting on the seat top
+    assert d[:, 3:].min(axis=1).max() < 5e-3                          # thighs' backs on it too
+    assert np.ptp(qpos[a:b + 1, :3], axis=0).max() < 1e-3             # still while seated
+    assert d[0, 0] < 0.06                                             # pelvis sphere just above
+    assert seat_distances(qpos[-50:], terrain).min() > 0.05           # stood up again
+
+
+@pytest.mark.parametrize("name", CLIPS)
+def test_example_no_penetration_and_limits(name):
+    from terrainforge.synth.check import joint_limit_violation, max_penetration
+    qpos, terrain = _example(name)
+    assert max_penetration(qpos[::2], terrain) < 5e-3
+    assert joint_limit_violation(qpos) < 1e-5                          # float32 rounding
+
+
+def test_example_regeneration_is_deterministic():
+    import sys
+    sys.path.insert(0, str(EXAMPLES.parent))
+    try:
+        import make_examples
+    finally:
+        sys.path.pop(0)
+    qpos, terrain = make_examples.make_clip("sit_on_seat")
+    stored, stored_terrain = _example("sit_on_seat")
+    assert np.abs(qpos.astype(np.float32) - stored).max() < 1e-6
+    assert terrain == stored_terrain and terrain.meta["contacts"] == stored_terrain.meta["contacts"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ("step_up_box", "climb_stairs"))
+def test_example_regeneration_full(name):
+    import sys
+    sys.path.insert(0, str(EXAMPLES.parent))
+    try:
+        import make_examples
+    finally:
+        sys.path.pop(0)
+    qpos, _ = make_examples.make_clip(name)
+    stored, _ = _example(name)
+    assert np.abs(qpos.astype(np.float32) - stored).max() < 1e-6
