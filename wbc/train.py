@@ -249,9 +249,12 @@ def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int):
 def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
           num_envs: int | None = None, iterations: int = 1000, resume: bool = False,
           seed: int | None = None, num_threads: int = 2, save_every: int = 50, quiet: bool = False,
-          env_factory: Callable | None = None, log: Callable[[str], None] = print) -> Trainer:
+          env_factory: Callable | None = None, log: Callable[[str], None] = print,
+          model_overrides: dict | None = None, ppo_overrides: dict | None = None) -> Trainer:
     """Train (or with `resume`, continue) a run in `out` up to `iterations` iterations in total.
 
+    `model_overrides` / `ppo_overrides` replace fields of the preset's ModelConfig / PPOConfig
+    (new runs only; a resumed run keeps its own configuration).
     `env_factory(num_envs, seed, num_threads)` replaces the real env (tests use a fake one).
     Returns the `Trainer` after the run.
     """
@@ -275,6 +278,8 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
                          seed=seed or 0, num_threads=num_threads, save_every=save_every)
         except ValueError as error:
             raise TrainError(str(error)) from error
+        cfg = replace(cfg, model=replace(cfg.model, **(model_overrides or {})),
+                      ppo=replace(cfg.ppo, **(ppo_overrides or {})))
         if (out / CHECKPOINT).exists():
             raise TrainError(f"{out} already holds a run; pass --resume to continue it or choose "
                              f"another --out")

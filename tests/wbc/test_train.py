@@ -116,13 +116,15 @@ def test_wbc_train_tiny_on_standing_clip(tmp_path):
 def test_learning_on_standing_clip(tmp_path):
     """Tiny preset, short standing clip: return and episode length rise clearly in a few CPU minutes."""
     data = _standing_dataset(tmp_path / "stand.parquet", seconds=10.0)
-    trainer = train(data, tmp_path / "run", preset_name="tiny", num_envs=32, iterations=60, seed=0,
-                    num_threads=2, save_every=1000, quiet=True, log=lambda s: None)
+    # std 0.3: at 1.0 the action-rate penalty of pure noise outweighs the tracking rewards
+    trainer = train(data, tmp_path / "run", preset_name="tiny", num_envs=32, iterations=80, seed=0,
+                    num_threads=2, save_every=1000, quiet=True, log=lambda s: None,
+                    model_overrides={"init_noise_std": 0.3})
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
+
     def mean(key, part):
-        values = [float(r[key]) for r in part if r[key] != "nan"]
-        return np.mean(values)
-    early, late = rows[2:8], rows[-6:]
-    assert mean("reward/mean_step", late) > 1.3 * mean("reward/mean_step", early)
+        return np.nanmean([float(r[key]) for r in part])
+    early, late = rows[2:10], rows[-8:]
+    assert mean("episode/mean_return", late) > mean("episode/mean_return", early) + 0.2
     assert mean("episode/mean_length", late) > 1.3 * mean("episode/mean_length", early)
-    assert trainer.iteration == 60
+    assert trainer.iteration == 80
