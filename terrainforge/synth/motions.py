@@ -309,7 +309,7 @@ def sit_on_seat(params: SitOnSeatParams | None = None, rng=None) -> tuple[np.nda
     half = _jit(rng, 0.9)
     tl.hold(_jit(rng, 1.0))
     # lower: lean forward, hips back over the seat's front part, then settle onto it
-    via = [(stand_xy[0] + x_seat) / 2 - 0.03, 0.0, z_seat + 0.12]
+    via = [(stand_xy[0] + x_seat) / 2 - 0.03, 0.0, z_seat + 0.16]
     tl.pelvis_to(via, [0.0, p.lean, 0.0], half)
     tl.pelvis_to([x_seat, 0.0, z_seat], seated_rpy, _jit(rng, 0.7), land=True)
     t_sit = tl.t
