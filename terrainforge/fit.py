@@ -125,3 +125,39 @@ def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,
         members = np.flatnonzero(labels == label)
         boxes.extend(fit_cluster(contacts, members, floor_z, params))
     return boxes
+
+
+def footprints_overlap(a: BoxFit, b: BoxFit, height_tolerance: float) -> bool:
+    """Two horizontal boxes at one height whose plan footprints overlap (shapely polygons)."""
+    from shapely.geometry import Polygon
+    if not (a.horizontal and b.horizontal):
+        return False
+    if abs((a.center[2] + a.half_size[2]) - (b.center[2] + b.half_size[2])) > height_tolerance:
+        return False
+    def footprint(f):
+        signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)
+        return Polygon(f.center[:2] + (signs * f.half_size[:2]) @ f.rotation[:2, :2].T)
+    return footprint(a).intersection(footprint(b)).area > 0.0
+
+
+def merge_overlapping(fits: list[BoxFit], contacts: Contacts, floor_z: float,
+                      params: FitParams = FitParams(), height_tolerance: float = 0.02):
+    """Refit as one box every group of horizontal boxes at one height whose grown footprints
+    overlap (two feet's patches on one platform); returns (boxes, which of them are new)."""
+    fits = list(fits)
+    merged = [False] * len(fits)
+    changed = True
+    while changed:
+        changed = False
+        for i in range(len(fits)):
+            for j in range(i + 1, len(fits)):
+                if footprints_overlap(fits[i], fits[j], height_tolerance):
+                    members = np.concatenate([fits[i].members, fits[j].members])
+                    union = fit_cluster(contacts, members, floor_z, params, depth=params.max_depth)[0]
+                    fits = [f for k, f in enumerate(fits) if k not in (i, j)] + [union]
+                    merged = [m for k, m in enumerate(merged) if k not in (i, j)] + [True]
+                    changed = True
+                    break
+            if changed:
+                break
+    return fits, merged

@@ -16,7 +16,7 @@ from terrainforge.cluster import cluster_contacts
 from terrainforge.contact import Contacts, detect_contacts, plausible_supports
 from terrainforge.dataset import ClipRecord, Primitive
 from terrainforge.expand import expand_boxes
-from terrainforge.fit import BoxFit, fit_boxes
+from terrainforge.fit import BoxFit, fit_boxes, merge_overlapping
 from terrainforge.floor import estimate_floor, split_floor
 from terrainforge.geometry import matrix_to_quat
 from terrainforge.motion import Motion
@@ -66,6 +66,11 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams()) -> A
     if fits:
         volume = RobotVolume.from_replay(rep, supports.link_names)
         fits = expand_boxes(fits, volume, supports, floor_z, params.expand)
+        fits, merged = merge_overlapping(fits, supports, floor_z, params.fit)
+        if any(merged):
+            regrown = expand_boxes([f for f, m in zip(fits, merged) if m], volume, supports, floor_z,
+                                   params.expand)
+            fits = [f for f, m in zip(fits, merged) if not m] + regrown
     cats, clip_category = categorize(fits, supports, floor_z, params.categorize)
     primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))
     return Annotation(floor_z=floor_z, primitives=primitives, category=clip_category,
