@@ -83,44 +83,73 @@ def rotary(x: torch.Tensor, pos: torch.Tensor, base: float) -> torch.Tensor:
     return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
 
 
-@dataclass
 class KVCache:
     """Per-layer keys/values of the previous ``window - 1`` frames of every env.
 
-    k, v: (layers, N, heads, window - 1, head_dim), keys already rotated; valid: (N, window - 1)
-    (False for slots before the episode start); pos: (N,) position of the next frame in its
-    episode. The newest frame is the last slot.
+    Views: k, v (layers, N, heads, window - 1, head_dim), keys already rotated; valid (N, window - 1)
+    (False for slots before the episode start); pos (N,) position of the next frame in its episode.
+    The newest frame is the last slot.
+
+    Storage is an append buffer with `spare` free slots after the window: a step writes its keys
+    in place and attends over a view, and the window is moved back to the front only once every
+    `spare` steps, so stepping copies almost nothing.
     """
 
-    k: torch.Tensor
-    v: torch.Tensor
-    valid: torch.Tensor
-    pos: torch.Tensor
+    def __init__(self, k: torch.Tensor, v: torch.Tensor, valid: torch.Tensor, pos: torch.Tensor,
+                 spare: int = 32):
+        layers, n, heads, w1, hd = k.shape
+        self.w1, self.capacity = w1, w1 + spare
+        self.k_buf = k.new_zeros(layers, n, heads, self.capacity, hd)
+        self.v_buf = v.new_zeros(layers, n, heads, self.capacity, hd)
+        self.valid_buf = torch.zeros(n, self.capacity, dtype=torch.bool, device=k.device)
+        self.k_buf[..., :w1, :], self.v_buf[..., :w1, :] = k, v
+        self.valid_buf[:, :w1] = valid
+        self.pos = pos.clone()
+        self.end = w1                     # slots [end - w1, end) hold the window
 
     @classmethod
-    def empty(cls, cfg: ModelConfig, num_envs: int, device=None) -> "KVCache":
+    def empty(cls, cfg: ModelConfig, num_envs: int, device=None, spare: int = 32) -> "KVCache":
         hd = cfg.width // cfg.num_heads
         shape = (cfg.num_layers, num_envs, cfg.num_heads, cfg.window - 1, hd)
         return cls(torch.zeros(shape, device=device), torch.zeros(shape, device=device),
                    torch.zeros(num_envs, cfg.window - 1, dtype=torch.bool, device=device),
-                   torch.zeros(num_envs, dtype=torch.long, device=device))
+                   torch.zeros(num_envs, dtype=torch.long, device=device), spare=spare)
+
+    @property
+    def k(self) -> torch.Tensor:
+        return self.k_buf[..., self.end - self.w1:self.end, :]
+
+    @property
+    def v(self) -> torch.Tensor:
+        return self.v_buf[..., self.end - self.w1:self.end, :]
+
+    @property
+    def valid(self) -> torch.Tensor:
+        return self.valid_buf[:, self.end - self.w1:self.end]
+
+    def _make_room(self) -> None:
+        if self.end == self.capacity:
+            lo = self.end - self.w1
+            self.k_buf[..., :self.w1, :] = self.k_buf[..., lo:self.end, :].clone()
+            self.v_buf[..., :self.w1, :] = self.v_buf[..., lo:self.end, :].clone()
+            self.valid_buf[:, :self.w1] = self.valid_buf[:, lo:self.end].clone()
+            self.end = self.w1
 
     def reset(self, envs: torch.Tensor) -> None:
         """Clear the cache of the envs selected by a bool mask or index tensor (in place)."""
-        self.k[:, envs] = 0.0
-        self.v[:, envs] = 0.0
-        self.valid[envs] = False
+        self.valid_buf[envs] = False
         self.pos[envs] = 0
 
     def select(self, envs: torch.Tensor) -> "KVCache":
-        return KVCache(self.k[:, envs], self.v[:, envs], self.valid[envs], self.pos[envs])
+        return KVCache(self.k[:, envs], self.v[:, envs], self.valid[envs], self.pos[envs], spare=0)
 
     def clone(self) -> "KVCache":
-        return KVCache(self.k.detach().clone(), self.v.detach().clone(), self.valid.clone(),
-                       self.pos.clone())
+        """A compact detached copy (the rollout prefix)."""
+        return KVCache(self.k.detach(), self.v.detach(), self.valid, self.pos, spare=0)
 
     def state_dict(self) -> dict:
-        return {"k": self.k, "v": self.v, "valid": self.valid, "pos": self.pos}
+        return {"k": self.k.clone(), "v": self.v.clone(), "valid": self.valid.clone(),
+                "pos": self.pos.clone()}
 
     @classmethod
     def from_state_dict(cls, d: dict) -> "KVCache":
@@ -166,14 +195,25 @@ class Attention(nn.Module):
     def forward(self, x, prefix_k, prefix_v, mask, pos):
         """x (N, T, C); prefix k/v (N, H, P, D); mask (N, 1, T, P + T); pos (N, T).
 
-        Returns the output (N, T, C) and the keys and values attended over (N, H, P + T, D).
+        Returns the output (N, T, C).
         """
         n, t, c = x.shape
         q, k, v = self.qkv(x).view(n, t, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
         q, k = rotary(q, pos, self.rope_base), rotary(k, pos, self.rope_base)
         keys, values = torch.cat([prefix_k, k], dim=2), torch.cat([prefix_v, v], dim=2)
         y = F.scaled_dot_product_attention(q, keys, values, attn_mask=mask)
-        return self.out(y.transpose(1, 2).reshape(n, t, c)), keys, values
+        return self.out(y.transpose(1, 2).reshape(n, t, c))
+
+    def step(self, x, k_buf, v_buf, lo, t, mask, pos):
+        """One frame (N, 1, C): write its keys/values into slot t of the buffers (N, H, S, D) and
+        attend over slots [lo, t]."""
+        n, _, c = x.shape
+        q, k, v = self.qkv(x).view(n, 1, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
+        q, k = rotary(q, pos, self.rope_base), rotary(k, pos, self.rope_base)
+        k_buf[:, :, t:t + 1] = k
+        v_buf[:, :, t:t + 1] = v
+        y = F.scaled_dot_product_attention(q, k_buf[:, :, lo:t + 1], v_buf[:, :, lo:t + 1], attn_mask=mask)
+        return self.out(y.transpose(1, 2).reshape(n, 1, c))
 
 
 class Block(nn.Module):
@@ -187,9 +227,12 @@ class Block(nn.Module):
                                  nn.Linear(cfg.ffn_ratio * cfg.width, cfg.width))
 
     def forward(self, x, prefix_k, prefix_v, mask, pos):
-        a, k, v = self.attn(self.ln1(x), prefix_k, prefix_v, mask, pos)
-        x = x + a
-        return x + self.ffn(self.ln2(x)), k, v
+        x = x + self.attn(self.ln1(x), prefix_k, prefix_v, mask, pos)
+        return x + self.ffn(self.ln2(x))
+
+    def step(self, x, k_buf, v_buf, lo, t, mask, pos):
+        x = x + self.attn.step(self.ln1(x), k_buf, v_buf, lo, t, mask, pos)
+        return x + self.ffn(self.ln2(x))
 
 
 # ------------------------------------------------------------------------------- the model --
@@ -260,18 +303,20 @@ class BehaviorWorldModel(nn.Module):
     def core_step(self, prop, prev_action, z, cache: KVCache) -> tuple[CoreOutput, KVCache]:
         """One frame per env (N, ...) over the KV cache; returns heads (N, ...) and the new cache.
 
-        The returned cache already contains this frame and has ``pos + 1``; the caller clears it
-        (`KVCache.reset`) for envs whose episode ended.
+        The cache is updated in place (and returned): it then contains this frame and has
+        ``pos + 1``; the caller clears it (`KVCache.reset`) for envs whose episode ended.
         """
         h = self.input(torch.cat([prop, prev_action, z], dim=-1))[:, None]          # (N, 1, C)
         pos = cache.pos[:, None]
-        mask = torch.cat([cache.valid, torch.ones_like(cache.valid[:, :1])], dim=1)[:, None, None]
-        new_k, new_v = torch.empty_like(cache.k), torch.empty_like(cache.v)
+        cache._make_room()
+        t, lo = cache.end, cache.end - cache.w1
+        cache.valid_buf[:, t] = True
+        mask = cache.valid_buf[:, lo:t + 1][:, None, None]
         for i, block in enumerate(self.blocks):
-            h, keys, values = block(h, cache.k[i], cache.v[i], mask, pos)
-            new_k[i], new_v[i] = keys[:, :, 1:], values[:, :, 1:]      # drop the oldest frame
-        new = KVCache(new_k, new_v, mask[:, 0, 0, 1:].clone(), cache.pos + 1)
-        return self._heads(h[:, 0]), new
+            h = block.step(h, cache.k_buf[i], cache.v_buf[i], lo, t, mask, pos)
+        cache.end += 1
+        cache.pos += 1
+        return self._heads(h[:, 0]), cache
 
     def core_sequence(self, prop, prev_action, z, prefix: KVCache,
                       episode_start: torch.Tensor, positions: torch.Tensor | None = None) -> CoreOutput:
@@ -285,7 +330,7 @@ class BehaviorWorldModel(nn.Module):
         h = self.input(torch.cat([prop, prev_action, z], dim=-1))
         mask = sequence_mask(prefix.valid, episode_start, self.cfg.window)
         for i, block in enumerate(self.blocks):
-            h, _, _ = block(h, prefix.k[i].detach(), prefix.v[i].detach(), mask, positions)
+            h = block(h, prefix.k[i].detach(), prefix.v[i].detach(), mask, positions)
         return self._heads(h)
 
     # -- training-only branch --------------------------------------------------------------

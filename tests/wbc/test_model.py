@@ -23,7 +23,7 @@ def _inputs(n, t, cfg, seed=0):
 def _step_all(model, prop, act, z, starts, cache=None):
     """Run the cached path frame by frame; starts[:, t] clears the cache before frame t."""
     n, t = prop.shape[:2]
-    cache = cache or KVCache.empty(model.cfg, n)
+    cache = cache or KVCache.empty(model.cfg, n, spare=3)   # small buffer: wraps often
     outs = []
     for i in range(t):
         if starts[:, i].any():
