@@ -163,7 +163,8 @@ class PPO:
                 stats = {"loss/surrogate": surrogate, "loss/value": value_loss, "loss/entropy": entropy,
                          "loss/recon": e["recon"], "loss/cycle": e["cycle"], "loss/state": e["state"],
                          "loss/behavior": e["behavior"], "policy/kl": kl,
-                         "policy/clip_fraction": ((ratio - 1).abs() > cfg.clip_param).float().mean()}
+                         "policy/clip_fraction": ((ratio - 1).abs() > cfg.clip_param).float().mean(),
+                         "policy/mean_learning_rate": torch.tensor(self.learning_rate)}
                 for k, v in stats.items():
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
                 count += 1
