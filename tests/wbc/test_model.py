@@ -185,3 +185,28 @@ def test_tracking_policy_runs_and_resets():
         if i == 2:
             policy.reset(torch.tensor([True, False, False]))
     assert policy.cache.pos.tolist() == [2, 5, 5]
+
+
+def test_tracking_policy_filters_with_previous_prediction_except_first_step():
+    torch.manual_seed(0)
+    model = BehaviorWorldModel(TINY)
+    policy = TrackingPolicy(model, radius=0.5)          # tight radius: commands get retracted
+    policy.reset(num_envs=2)
+    g = torch.Generator().manual_seed(1)
+    inputs = [(torch.randn(2, 67, generator=g), torch.zeros(2, 29), 3 * torch.randn(2, 440, generator=g))
+              for _ in range(3)]
+    policy.act(*inputs[0])
+    assert policy.last_retracted is None                 # first step: no prediction, unfiltered
+    prev = policy.prev
+    cache = policy.cache.clone()
+    policy.act(*inputs[1])
+    assert policy.last_retracted.all()
+    # the filtered command is what the core consumed
+    prop_n, ref_n = model.normalize(inputs[1][0], inputs[1][2])
+    z, *_ = command_filter(model.encode(ref_n), prev.gmm_logits, prev.gmm_mean, prev.gmm_log_sigma, 0.5)
+    with torch.no_grad():
+        expected, _ = model.core_step(prop_n, inputs[1][1], z, KVCache(cache.k, cache.v, cache.valid, cache.pos))
+    torch.testing.assert_close(policy.prev.action_mean, expected.action_mean)
+    policy.reset(torch.tensor([True, False]))
+    policy.act(*inputs[2])
+    assert policy.last_retracted.tolist() == [False, True]   # env 0 was just reset

@@ -128,3 +128,13 @@ def test_learning_on_standing_clip(tmp_path):
     assert mean("episode/mean_return", late) > mean("episode/mean_return", early) + 0.2
     assert mean("episode/mean_length", late) > 1.3 * mean("episode/mean_length", early)
     assert trainer.iteration == 80
+
+
+def test_missing_tensorboard_is_skipped_with_a_note(tmp_path, monkeypatch):
+    import sys
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)     # import fails
+    notes = []
+    train(None, tmp_path, preset_name="tiny", num_envs=4, iterations=1, num_threads=1, quiet=True,
+          env_factory=_fake, log=notes.append)
+    assert any("TensorBoard logging off" in n for n in notes)
+    assert (tmp_path / "log.csv").exists() and not (tmp_path / "tb").exists()
