@@ -1,0 +1,527 @@
+"""Randomized, seeded scene-and-motion families for the annotation benchmark.
+
+`FAMILIES: dict[str, Family]`; `FAMILIES[name].generate(seed) -> (Motion, Terrain)` is
+deterministic for a seed (same seed, same clip, in any process and order) and raises
+`SynthError` when that seed's instance cannot be made clean (a caller then tries another seed,
+e.g. seed + 1000 * k). Every returned clip has passed `check_clip`:
+
+- no robot-terrain penetration deeper than `MAX_PENETRATION` (5 mm) at any frame (floor included),
+- no sole point more than `MAX_SOLE_BELOW_FLOOR` (2 mm) below the floor,
+- joint limits respected, 5-15 s long,
+- every ground-truth contact span (feet, and hands / knees / hips / back where the family
+  scripts them) rests >= 0.3 s and its contact point moves < 2 mm while it lasts,
+- every box that the family declares a support is actually touched (within 5 mm).
+
+A clip is scripted in a local frame (robot starts at the origin heading +x, floor z = 0), then
+rotated by a random yaw about z and shifted by a random xy offset and a floor height in
+[0, 1.5 cm] (real clips have their floor at 0-1.5 cm), so no method can assume either.
+
+Ground truth (`Terrain.meta`, besides the family's parameters): `family`, `seed`, `category`
+(the clip's category), `contacts` (spans per link with the support's box index or "floor"),
+`roles` (per box: what it is, e.g. "tread", "seat", "backrest", "table_top", "table_leg"),
+`touched` (per box: whether the robot comes within 5 mm of it at some frame) and `untouched`
+(indices of boxes never touched, e.g. table legs: scene context that metrics should ignore),
+`min_clearance` (per box, metres over the clip), `check` (the figures of `check_clip`).
+"""
+
+from __future__ import annotations
+
+import time
+import zlib
+from dataclasses import asdict, dataclass, field, replace
+from typing import Callable
+
+import numpy as np
+
+from terrainforge.motion import G1_JOINT_NAMES, Motion
+from terrainforge.synth import check
+from terrainforge.synth.ik import G1IK, IKTarget, IKWeights, quat_from_rpy
+from terrainforge.synth.motions import (SEAT_GEOMS, STANCE_HALF_WIDTH, StepUpBoxParams, SynthError,
+                                        _arms_forward_posture, _ik, _jit, seat_distances,
+                                        step_up_box, transform_clip)
+from terrainforge.synth.plan import (FOOT_HALF_LENGTH, FOOT_HALF_WIDTH, FPS, Plan, Timeline,
+                                     landing_profile, min_jerk)
+from terrainforge.synth.terrain import Box, Terrain
+
+__all__ = ["FAMILIES", "Family", "SynthError", "check_clip", "MAX_PENETRATION", "MAX_SOLE_BELOW_FLOOR"]
+
+MAX_PENETRATION = 0.005
+MAX_SOLE_BELOW_FLOOR = 0.002
+MIN_DURATION, MAX_DURATION = 5.0, 15.0
+MIN_REST = 0.3            # seconds a contact must last
+MAX_CONTACT_DRIFT = 0.002  # metres a contact point may move while in contact
+TOUCH_DIST = 0.005        # a box counts as touched when the robot comes this close
+
+
+# ============================================================================ checks
+_SITE_OF = {"left_hand": "left_palm", "right_hand": "right_palm"}
+
+
+def _contact_points(qpos: np.ndarray, contacts: list[dict]) -> list[np.ndarray]:
+    """World trajectory (n, 3) of each contact's reference point over its span.
+
+    Feet: the sole point (or, for a `pivot` contact of a foot standing on its toes, the toe point
+    `offset` in the ankle-roll frame); hands: the palm site; others: `body` + `offset` when given."""
+    import mujoco
+
+    from terrainforge.synth.check import _fk_model
+    from terrainforge.synth.ik import SOLE_OFFSET
+    model = _fk_model()
+    data = mujoco.MjData(model)
+    out = []
+    for c in contacts:
+        a, b = int(c["first_frame"]), int(c["last_frame"])
+        link = c["link"]
+        if "body" in c:
+            kind, ref, off = "body", model.body(c["body"]).id, np.asarray(c.get("offset", (0, 0, 0)), float)
+        elif link.endswith("_foot"):
+            kind, ref = "body", model.body(link.replace("_foot", "_ankle_roll_link")).id
+            off = np.asarray(c.get("offset", SOLE_OFFSET), float)
+        elif link in _SITE_OF:
+            kind, ref, off = "site", model.site(_SITE_OF[link]).id, None
+        else:
+            out.append(None)
+            continue
+        pts = np.zeros((b - a + 1, 3))
+        for i, q in enumerate(qpos[a:b + 1]):
+            data.qpos[:] = q
+            mujoco.mj_kinematics(model, data)
+            if kind == "site":
+                pts[i] = data.site_xpos[ref]
+            else:
+                pts[i] = data.xpos[ref] + data.xmat[ref].reshape(3, 3) @ off
+        out.append(pts)
+    return out
+
+
+def check_clip(qpos: np.ndarray, terrain: Terrain, supports=(), fps: float = FPS) -> dict:
+    """The cleanliness figures of a clip; raises `SynthError` naming the first rule it breaks.
+
+    `supports`: box indices that must be touched. Returns a dict with `max_penetration`,
+    `min_sole_height` (above the floor), `joint_excess`, `duration`, `max_contact_drift`,
+    `min_rest`, `min_clearance` (per box) and `touched` (per box)."""
+    qpos = np.asarray(qpos, float)
+    dist, names = check.clearances(qpos, terrain, distmax=0.05)
+    pen = float(max(0.0, -dist.min()))
+    per_box = dist.min(axis=(0, 1))[1:]
+    soles = check.sole_points(qpos)
+    sole_min = float(soles[..., 2].min() - terrain.floor_z)
+    joint = check.joint_limit_violation(qpos)
+    duration = len(qpos) / fps
+    contacts = terrain.meta.get("contacts", [])
+    drift, rest = 0.0, np.inf
+    for c, pts in zip(contacts, _contact_points(qpos, contacts)):
+        span = (int(c["last_frame"]) - int(c["first_frame"]) + 1) / fps
+        ends_clip = int(c["last_frame"]) >= len(qpos) - 1 or int(c["first_frame"]) == 0
+        if not ends_clip:
+            rest = min(rest, span)
+        if pts is not None and len(pts) > 1:
+            drift = max(drift, float(np.ptp(pts, axis=0).max()))
+    figures = {"max_penetration": pen, "min_sole_height": sole_min, "joint_excess": joint,
+               "duration": duration, "max_contact_drift": drift,
+               "min_rest": float(rest if np.isfinite(rest) else duration),
+               "min_clearance": [float(v) for v in per_box],
+               "touched": [bool(v < TOUCH_DIST) for v in per_box]}
+    problems = []
+    if pen > MAX_PENETRATION:
+        t, g, o = np.unravel_index(np.argmin(dist), dist.shape)
+        problems.append(f"penetration {pen * 1000:.1f} mm (frame {t}, {names[g]} in "
+                        f"{'the floor' if o == 0 else f'box {o - 1}'})")
+    if sole_min < -MAX_SOLE_BELOW_FLOOR:
+        problems.append(f"sole {-sole_min * 1000:.1f} mm below the floor")
+    if joint > 1e-6:
+        problems.append(f"joint limit exceeded by {joint:.2e} rad")
+    if not MIN_DURATION - 1e-9 <= duration <= MAX_DURATION + 1e-9:
+        problems.append(f"duration {duration:.2f} s outside [{MIN_DURATION}, {MAX_DURATION}]")
+    if drift > MAX_CONTACT_DRIFT:
+        problems.append(f"a contact point moves {drift * 1000:.1f} mm while in contact")
+    if figures["min_rest"] < MIN_REST - 1e-9:
+        problems.append(f"a contact lasts only {figures['min_rest']:.2f} s")
+    for i in supports:
+        if per_box[i] > TOUCH_DIST:
+            problems.append(f"support box {i} never touched (closest {per_box[i] * 1000:.1f} mm)")
+    if problems:
+        raise SynthError("; ".join(problems))
+    return figures
+
+
+# ============================================================================ the registry
+@dataclass(frozen=True)
+class Scene:
+    """What a family's script returns before the random placement: local-frame clip + truth."""
+
+    qpos: np.ndarray
+    boxes: list
+    roles: list
+    supports: list           # indices of boxes that must be touched
+    contacts: list
+    category: str
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Family:
+    """A seeded scene family: `generate(seed)` -> (Motion at 50 fps, ground-truth Terrain)."""
+
+    name: str
+    category: str                       # the clip category of its instances
+    params_type: type
+    script: Callable                    # (params, rng) -> Scene
+    doc: str = ""
+
+    def _rng(self, seed: int) -> np.random.Generator:
+        return np.random.default_rng([int(seed), zlib.crc32(self.name.encode())])
+
+    def params(self, seed: int):
+        """The parameters instance `seed` uses."""
+        return self.params_type.sample(self._rng(seed))
+
+    def generate(self, seed: int) -> tuple[Motion, Terrain]:
+        rng = self._rng(seed)
+        params = self.params_type.sample(rng)
+        t0 = time.perf_counter()
+        try:
+            scene = self.script(params, rng)
+        except SynthError as exc:
+            raise SynthError(f"{self.name} seed {seed}: {exc}") from None
+        yaw = float(rng.uniform(-np.pi, np.pi))
+        offset = (float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1)), float(rng.uniform(0.0, 0.015)))
+        meta = {"family": self.name, "seed": int(seed), "category": scene.category,
+                "params": _jsonable_params(params), "fps": FPS, "num_frames": int(len(scene.qpos)),
+                "contacts": scene.contacts, "roles": list(scene.roles), "placement":
+                {"yaw": yaw, "offset": list(offset)}, **scene.extra}
+        qpos, terrain = transform_clip(scene.qpos, Terrain(tuple(scene.boxes), 0.0, meta), yaw, offset)
+        try:
+            figures = check_clip(qpos, terrain, scene.supports)
+        except SynthError as exc:
+            raise SynthError(f"{self.name} seed {seed}: {exc}") from None
+        terrain.meta["touched"] = figures.pop("touched")
+        terrain.meta["min_clearance"] = figures.pop("min_clearance")
+        terrain.meta["untouched"] = [i for i, t in enumerate(terrain.meta["touched"]) if not t]
+        terrain.meta["check"] = figures
+        terrain.meta["generation_seconds"] = time.perf_counter() - t0
+        return Motion(qpos, FPS, source=f"synth/{self.name}/{int(seed):05d}"), terrain
+
+
+def _jsonable_params(params) -> dict:
+    out = {}
+    for k, v in asdict(params).items():
+        out[k] = v.item() if isinstance(v, np.generic) else v
+    return out
+
+
+# ============================================================================ shared helpers
+def _u(rng, lo, hi) -> float:
+    return float(rng.uniform(lo, hi))
+
+
+_HAND_IK: G1IK | None = None
+
+
+def _hand_ik() -> G1IK:
+    """IK whose palm targets are (nearly) hard: the posture term must not pull a hand off a top."""
+    global _HAND_IK
+    if _HAND_IK is None:
+        _HAND_IK = G1IK(weights=IKWeights(palm_pos=300.0))
+    return _HAND_IK
+
+
+def _solve(targets: list[IKTarget], stance: np.ndarray, ik: G1IK | None = None, posture=None,
+           stance_tol: float = 2e-3, swing_tol: float = 0.06, palm_tol: float = 2e-3,
+           palm_hold: np.ndarray | None = None) -> np.ndarray:
+    """IK over per-frame targets (like `motions.solve_plan`), also checking held palms."""
+    ik = ik or _ik()
+    q0 = ik.nominal.copy()
+    q0[:3] = targets[0].pelvis_pos
+    q0[3:7] = targets[0].pelvis_quat
+    qpos, _, _ = ik.solve_trajectory(targets, q0, posture)
+    ferr = ik.last_foot_err
+    for name, err, tol in (("planted foot", np.where(stance, ferr, 0.0).max(axis=0), stance_tol),
+                           ("swinging foot", np.where(~stance, ferr, 0.0).max(axis=0), swing_tol)):
+        bad = np.flatnonzero(err > tol)
+        if len(bad):
+            raise SynthError(f"IK missed a {name} target by up to {err.max() * 1000:.1f} mm / mrad "
+                             f"at {len(bad)} frames (first t = {bad[0] / FPS:.2f} s)")
+    if palm_hold is not None:
+        pal = _palms(ik, qpos)
+        for i, t in enumerate(targets):
+            for k in range(2):
+                if palm_hold[k, i] and np.linalg.norm(pal[k, i] - t.palm_pos[k]) > palm_tol:
+                    raise SynthError(f"IK missed a held palm by {np.linalg.norm(pal[k, i] - t.palm_pos[k]) * 1000:.1f} mm "
+                                     f"(t = {i / FPS:.2f} s)")
+    return qpos
+
+
+def _palms(ik: G1IK, qpos: np.ndarray) -> np.ndarray:
+    out = np.zeros((2, len(qpos), 3))
+    for i, q in enumerate(qpos):
+        d = ik.forward(q)
+        out[:, i] = [d.site_xpos[s] for s in ik.palm_ids]
+    return out
+
+
+def _foot_contacts(plan: Plan, boxes_of: Callable) -> list[dict]:
+    out = []
+    for c in plan.contacts:
+        c = dict(c)
+        out.append(c)
+    return out
+
+
+def _posture_with(base: np.ndarray, **joints) -> np.ndarray:
+    q = base.copy()
+    for name, value in joints.items():
+        q[7 + G1_JOINT_NAMES.index(name)] = value
+    return q
+
+
+def _geom_distance(qpos_row: np.ndarray, terrain: Terrain, geoms, box: int) -> float:
+    """Smallest signed distance of the named robot geoms to box `box` at one configuration."""
+    import mujoco
+    model = _scene_cache(terrain)
+    data = mujoco.MjData(model)
+    data.qpos[:] = qpos_row
+    mujoco.mj_kinematics(model, data)
+    sid = model.geom(f"box{box}").id
+    fromto = np.zeros(6)
+    return min(mujoco.mj_geomDistance(model, data, model.geom(g).id, sid, 0.5, fromto) for g in geoms)
+
+
+_SCENES: dict = {}
+
+
+def _scene_cache(terrain: Terrain):
+    key = tuple((b.center, b.half_size, b.quat) for b in terrain.boxes)
+    if key not in _SCENES:
+        if len(_SCENES) > 8:
+            _SCENES.clear()
+        _SCENES[key] = check.scene_model(terrain)
+    return _SCENES[key]
+
+
+HAND_GEOMS = {0: ("left_hand_collision", "left_wrist_collision"),
+              1: ("right_hand_collision", "right_wrist_collision")}
+
+
+class Hands:
+    """Palm targets layered on a `Plan`. Each hand follows the pelvis in its natural pose until it
+    reaches for a contact point: via `pre` (a point clear of the support) to `lift` above the
+    point, then it descends with the landing profile (late speed peak, sharp deceleration, rest),
+    holds, lifts off and returns the same way to its natural pose."""
+
+    def __init__(self, plan: Plan, posture: np.ndarray, ik: G1IK):
+        self.plan, self.posture, self.ik = plan, posture, ik
+        q, _ = ik.solve(plan.targets()[0], None, posture)
+        d = ik.forward(q)
+        R0 = _rpy(plan.pelvis_rpy[0])
+        self.offset = [R0.T @ (d.site_xpos[s] - plan.pelvis_pos[0]) for s in ik.palm_ids]
+        self.events: list[dict] = []
+
+    def natural(self, k: int) -> np.ndarray:
+        R = np.array([_rpy(r) for r in self.plan.pelvis_rpy])
+        return self.plan.pelvis_pos + np.einsum("tij,j->ti", R, self.offset[k])
+
+    def press(self, k: int, point, pre, start: float, t_reach: float, t_down: float, t_hold: float,
+              t_up: float, t_back: float, lift: float = 0.06, support: int = 0) -> None:
+        self.events.append(dict(k=k, point=np.asarray(point, float), pre=np.asarray(pre, float), start=start,
+                                durations=(t_reach, t_down, t_hold, t_up, t_back), lift=lift, support=support))
+
+    def build(self) -> list[IKTarget]:
+        fps = self.plan.fps
+        T = self.plan.num_frames
+        tt = np.arange(T) / fps
+        nat = [self.natural(k) for k in range(2)]
+        palm = np.array(nat)
+        self.hold = np.zeros((2, T), bool)
+        self.contacts = []
+        for ev in self.events:
+            k, p, pre, lift = ev["k"], ev["point"], ev["pre"], ev["lift"]
+            tr, td, th, tu, tb = ev["durations"]
+            over = p + [0, 0, lift]
+            edges = np.cumsum([ev["start"], tr / 2, tr / 2, td, th, tu, tb / 2, tb / 2])
+            for i in np.flatnonzero((tt >= edges[0]) & (tt <= edges[-1] + 1e-9)):
+                t = tt[i]
+                j = min(int(np.searchsorted(edges, t, side="right")) - 1, 6)
+                u = (t - edges[j]) / max(edges[j + 1] - edges[j], 1e-9)
+                s = float(min_jerk(u))
+                if j == 0:
+                    palm[k, i] = nat[k][i] + (pre - nat[k][i]) * s
+                elif j == 1:
+                    palm[k, i] = pre + (over - pre) * s
+                elif j == 2:
+                    palm[k, i] = over + (p - over) * float(landing_profile(u))
+                elif j == 3:
+                    palm[k, i] = p
+                elif j == 4:
+                    palm[k, i] = p + (over - p) * s
+                elif j == 5:
+                    palm[k, i] = over + (pre - over) * s
+                else:
+                    palm[k, i] = pre + (nat[k][i] - pre) * s
+            held = (tt >= edges[3] - 1e-9) & (tt <= edges[4] + 1e-9)
+            self.hold[k] |= held
+            fr = np.flatnonzero(held)
+            self.contacts.append({"link": ("left_hand", "right_hand")[k], "support": ev["support"],
+                                  "first_frame": int(fr[0]), "last_frame": int(fr[-1])})
+        self.palm = palm
+        targets = self.plan.targets()
+        for i, t in enumerate(targets):
+            t.palm_pos = palm[:, i].copy()
+        return targets
+
+
+def _arms_down_posture() -> np.ndarray:
+    q = _ik().nominal.copy()
+    for side, sign in (("left", 1.0), ("right", -1.0)):
+        q[7 + G1_JOINT_NAMES.index(f"{side}_shoulder_pitch_joint")] = 0.1
+        q[7 + G1_JOINT_NAMES.index(f"{side}_shoulder_roll_joint")] = 0.15 * sign
+        q[7 + G1_JOINT_NAMES.index(f"{side}_elbow_joint")] = 1.3
+    return q
+
+
+def _rpy(rpy) -> np.ndarray:
+    from terrainforge.synth.plan import _rpy_mat
+    return _rpy_mat(*rpy)
+
+
+def _settle_palm(ik: G1IK, target: IKTarget, terrain: Terrain, k: int, box: int, posture,
+                 sink: float = 0.002) -> float:
+    """Height correction (m) for palm `k`'s target so that its hand / wrist geoms sink `sink`
+    into box `box` at this frame's pose."""
+    dz = 0.0
+    base = target.palm_pos.copy()
+    for _ in range(4):
+        target.palm_pos = base.copy()
+        target.palm_pos[k, 2] += dz
+        q, _ = ik.solve(target, None, posture)
+        gap = _geom_distance(q, terrain, HAND_GEOMS[k], box) + sink
+        dz -= gap
+        if abs(gap) < 2e-4:
+            break
+    target.palm_pos = base
+    return dz
+
+
+def _walk(tl: Timeline, x: float, w: float, sh: float, sw: float, z: float = 0.0, lead: str = "left",
+          max_step: float = 0.3) -> None:
+    """Walk straight along +x until both soles stand at `x` (height `z`), at most `max_step`
+    ahead of the other foot per step, leading with `lead`."""
+    y = {"left": w, "right": -w}
+    order = [lead, "right" if lead == "left" else "left"]
+    i = 0
+    while True:
+        side = order[i % 2]
+        k = Timeline.side_index(side)
+        other = tl.foot[1 - k][0]
+        if abs(tl.foot[0][0] - x) < 1e-6 and abs(tl.foot[1][0] - x) < 1e-6:
+            return
+        nx = min(x, other + max_step) if x > other else x
+        if abs(nx - tl.foot[k][0]) > 1e-6:
+            tl.step(side, [nx, y[side], z], shift_duration=sh, swing_duration=sw)
+        i += 1
+        if i > 20:
+            raise SynthError("walk did not converge")
+
+
+# ============================================================================ box
+@dataclass(frozen=True)
+class BoxParams:
+    """A box / platform `height` 0.1-0.8 m. Up to `STEP_UP_MAX` (0.30 m) the robot steps up onto
+    it and walks across its top (the G1 cannot step higher: its trailing shin and ankle give out
+    above ~0.32 m). Taller boxes are touched with both hands: the robot walks up, leans / bends
+    its knees as the height needs, puts both palms on the top and pushes down, stands up again."""
+
+    height: float = 0.5
+    depth: float = 0.6
+    width: float = 0.7
+    distance: float = 0.7     # start sole point to the near face
+    steps_across: int = 1
+    hand_in: float = 0.12     # palms behind the near face
+    hand_spread: float = 0.19  # palms' half distance
+    hold: float = 1.5
+
+    @classmethod
+    def sample(cls, rng) -> "BoxParams":
+        return cls(height=_u(rng, 0.10, 0.80), depth=_u(rng, 0.55, 0.9), width=_u(rng, 0.5, 1.0),
+                   distance=_u(rng, 0.55, 0.85), steps_across=int(rng.integers(0, 2)),
+                   hand_in=_u(rng, 0.09, 0.16), hand_spread=_u(rng, 0.16, 0.22), hold=_u(rng, 1.0, 2.0))
+
+
+STEP_UP_MAX = 0.30
+
+
+def _box_scene(p: BoxParams, rng) -> Scene:
+    if p.height <= STEP_UP_MAX:
+        sp = StepUpBoxParams(height=p.height, depth=p.depth, width=p.width, distance=p.distance,
+                             steps_across=p.steps_across)
+        qpos, terrain = step_up_box(sp, rng)
+        return Scene(qpos, list(terrain.boxes), ["platform"], [0], terrain.meta["contacts"], "box",
+                     {"mode": "step_up"})
+    box = Box.from_extent([p.distance, -p.width / 2, 0.0], [p.distance + p.depth, p.width / 2, p.height])
+    qpos, contacts = _hands_on_top(Terrain((box,)), 0, p.distance, p.height, p.hand_in, p.hand_spread,
+                                   p.hold, rng)
+    return Scene(qpos, [box], ["platform"], [0], contacts, "box", {"mode": "hands"})
+
+
+def _lean_for(height: float) -> tuple[float, float]:
+    """(pelvis height above the soles, pelvis pitch) for palms on a top at `height`."""
+    h = float(np.clip(height, 0.3, 1.2))
+    z = float(np.interp(h, [0.3, 0.5, 0.7, 0.9, 1.2], [0.60, 0.66, 0.72, 0.74, 0.75]))
+    pitch = float(np.interp(h, [0.3, 0.5, 0.7, 0.9, 1.2], [0.85, 0.6, 0.35, 0.15, 0.06]))
+    return z, pitch
+
+
+def _hands_on_top(terrain: Terrain, box: int, face_x: float, height: float, hand_in: float,
+                  spread: float, hold: float, rng, toe_gap: float | None = None,
+                  plan_terrain: Terrain | None = None) -> tuple[np.ndarray, list]:
+    """Walk up to a face at `face_x`, both palms onto the top of box `box` at `height`, hold, stand."""
+    z_pel, pitch = _lean_for(height)
+    w = _jit(rng, STANCE_HALF_WIDTH, 0.05)
+    left, right = np.array([0.0, w, 0.0]), np.array([0.0, -w, 0.0])
+    tl = Timeline(plan_terrain or terrain, left, right)
+    sw, sh = _jit(rng, 0.7), _jit(rng, 0.42)
+    tl.hold(_jit(rng, 0.6))
+    # knees go forward when the pelvis drops: keep them (and the toes) clear of the face
+    gap = toe_gap if toe_gap is not None else float(np.interp(height, [0.3, 0.5, 0.8], [0.2, 0.12, 0.1]))
+    x_feet = face_x - FOOT_HALF_LENGTH - gap
+    if x_feet < 0.0:
+        raise SynthError("box too close to the start")
+    _walk(tl, x_feet, w, sh, sw)
+    tl.shift("both", sh)
+    mid = tl.keys[-1].xy.copy()
+    t_lean = tl.t
+    back = float(np.interp(height, [0.3, 0.8], [0.10, 0.02]))
+    tl.pelvis_to([mid[0] - back, mid[1], z_pel], [0.0, pitch, 0.0], _jit(rng, 1.2))
+    t_reach = 0.9
+    tl.hold(1.8 + hold)
+    tl.pelvis_to([mid[0], mid[1], tl.h], [0.0, tl.lean, 0.0], _jit(rng, 1.1))
+    tl.hold(_jit(rng, 1.0))
+    plan = tl.build()
+    ik = _hand_ik()
+    posture = _arms_down_posture()
+    hands = Hands(plan, posture, ik)
+    px = face_x + hand_in
+    for k, y in ((0, spread), (1, -spread)):
+        hands.press(k, [px, y, height], [face_x - 0.1, y, height + 0.1], t_lean + 0.3, t_reach, 0.8, hold,
+                    0.5, 1.0, support=box)
+    targets = hands.build()
+    # palm heights: hand geoms just touch the top (2 mm) at the pose of the held frame
+    held = np.flatnonzero(hands.hold[0])
+    for k in range(2):
+        dz = _settle_palm(ik, targets[int(held[len(held) // 2])], terrain, k, box, posture)
+        hands.events[k]["point"] = hands.events[k]["point"] + [0, 0, dz]
+        hands.events[k]["pre"] = hands.events[k]["pre"] + [0, 0, dz]
+    targets = hands.build()
+    qpos = _solve(targets, plan.stance, ik, posture, palm_hold=hands.hold)
+    return qpos, plan.contacts + hands.contacts
+
+
+# ============================================================================ registry
+FAMILIES: dict[str, Family] = {}
+
+
+def _register(family: Family) -> None:
+    FAMILIES[family.name] = family
+
+
+_register(Family("box", "box", BoxParams, _box_scene, BoxParams.__doc__))
