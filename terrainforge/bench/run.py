@@ -1,0 +1,384 @@
+"""`terrainforge bench`: every scene family for N seeded instances plus the real flat clips,
+ours vs the height-field baseline; a table, `report.md`, `report.json` and PNG plots.
+
+Deterministic for a seed: instance seeds come from (seed, family, index) (`scenes.instance_seed`),
+results are ordered by family and index whatever the worker count, and wall times go to
+`timing.json` only.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from terrainforge.bench.baseline import BaselineParams
+from terrainforge.bench.evaluate import METHODS
+from terrainforge.params import PipelineParams
+
+REAL_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "motions"
+REAL_FPS = {"lafan1_g1": 30.0, "g1_moves": 60.0}
+QUICK_REAL = ("g1_moves/B_HandsUp.csv", "holosoma/sub3_largebox_003_mj.npz")
+FULL_INSTANCES, QUICK_INSTANCES = 20, 2
+MAX_ATTEMPTS = 3
+
+CONSOLE_SKIP = ("p2", "r2")   # in report.md / .json, not in the terminal table
+# metric key, label, unit scale, higher is better
+COLUMNS = (("h_err_mean", "h err mean cm", 100, False), ("h_err_p95", "h err P95 cm", 100, False),
+           ("fp_iou", "footprint IoU", 1, True), ("p2", "P@2cm", 1, True), ("r2", "R@2cm", 1, True),
+           ("f2", "F1@2cm", 1, True), ("f5", "F1@5cm", 1, True), ("iou3d", "3D IoU", 1, True),
+           ("free_space", "free space", 1, True), ("pen_rate", "pen rate %", 100, False),
+           ("pen_max", "pen max cm", 100, False))
+
+
+@dataclass
+class BenchConfig:
+    out: str = "bench"
+    quick: bool = False
+    seed: int = 0
+    instances: int | None = None          # per family; default 20 (quick: 2)
+    families: tuple[str, ...] | None = None
+    real: bool = True
+    real_clips: tuple[str, ...] | None = None   # paths relative to the real folder; default all (quick: 2)
+    examples: bool = True
+    workers: int | None = None
+    plots: bool = True
+    quiet: bool = False
+    pen_stride: int = 1
+    baseline: BaselineParams = field(default_factory=BaselineParams)
+
+    def num_instances(self) -> int:
+        return self.instances if self.instances is not None else (QUICK_INSTANCES if self.quick else FULL_INSTANCES)
+
+
+# ----------------------------------------------------------------------------- workers
+_MODEL = None
+
+
+def _model():
+    global _MODEL
+    if _MODEL is None:
+        from terrainforge.robot import load_robot
+        _MODEL = load_robot()
+    return _MODEL
+
+
+def _scene_task(family: str, index: int, seed: int, pen_stride: int, bparams: BaselineParams,
+                keep_rasters: bool = False):
+    from terrainforge.bench.evaluate import evaluate_scene
+    from terrainforge.bench.scenes import ExampleFamily, SceneError, families, instance_seed, synth_errors
+    fam = ExampleFamily() if family == "examples" else families()[family]
+    errors = synth_errors()
+    start = time.perf_counter()
+    reasons = []
+    for attempt in range(1 if family == "examples" else MAX_ATTEMPTS):
+        s = index if family == "examples" else instance_seed(seed, family, index, attempt)
+        try:
+            motion, terrain = fam.generate(s)
+        except errors as error:
+            reasons.append(f"seed {s}: {str(error).splitlines()[0] if str(error) else type(error).__name__}")
+            continue
+        result, rasters = evaluate_scene(motion, terrain, _model(), PipelineParams(), bparams,
+                                         pen_stride=pen_stride, keep_rasters=keep_rasters)
+        result.update(family=family, index=index, seed=int(s), attempts=attempt + 1)
+        return result, rasters, time.perf_counter() - start
+    return {"family": family, "index": index, "failed": "; ".join(reasons)}, None, time.perf_counter() - start
+
+
+def _flat_task(relative: str, bparams: BaselineParams):
+    from terrainforge.bench.evaluate import evaluate_flat
+    from terrainforge.loaders import load_motion
+    start = time.perf_counter()
+    path = REAL_DIR / relative
+    motion = load_motion(path, fps=REAL_FPS.get(Path(relative).parts[0]))
+    result = evaluate_flat(motion, _model(), PipelineParams(), bparams)
+    result.update(clip=relative, seconds=round(motion.duration, 2))
+    return result, None, time.perf_counter() - start
+
+
+def _run_task(task):
+    kind, args = task
+    return (_scene_task if kind == "scene" else _flat_task)(*args)
+
+
+# ----------------------------------------------------------------------------- suite
+def real_clips(config: BenchConfig) -> list[str]:
+    if not config.real or not REAL_DIR.is_dir():
+        return []
+    if config.real_clips is not None:
+        return list(config.real_clips)
+    if config.quick:
+        return [c for c in QUICK_REAL if (REAL_DIR / c).exists()]
+    return sorted(str(p.relative_to(REAL_DIR)) for p in REAL_DIR.rglob("*")
+                  if p.suffix in (".csv", ".npz", ".pkl") and p.is_file())
+
+
+def tasks_of(config: BenchConfig) -> list[tuple[str, tuple]]:
+    from terrainforge.bench.scenes import ExampleFamily, families
+    names = list(config.families) if config.families else sorted(families())
+    n = config.num_instances()
+    tasks = [("scene", (f, i, config.seed, config.pen_stride, config.baseline)) for f in names for i in range(n)]
+    if config.examples and not config.families:
+        count = min(n, len(ExampleFamily().clips()))
+        tasks += [("scene", ("examples", i, config.seed, config.pen_stride, config.baseline)) for i in range(count)]
+    tasks += [("flat", (c, config.baseline)) for c in real_clips(config)]
+    return tasks
+
+
+def run_bench(config: BenchConfig) -> dict:
+    """Run the suite, write the report files into `config.out`, return the report dict."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    console = Console(stderr=True, quiet=config.quiet)
+    if console.width < 150:
+        console = Console(stderr=True, quiet=config.quiet, width=150)
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = tasks_of(config)
+    # long real clips first so that the workers finish together
+    order = sorted(range(len(tasks)), key=lambda k: (tasks[k][0] != "flat", k))
+    workers = config.workers or max(1, min(2, os.cpu_count() or 1))
+    results: list = [None] * len(tasks)
+    times: dict[str, float] = {}
+    start = time.perf_counter()
+    progress = Progress(TextColumn("[bold]bench[/bold]"), BarColumn(), MofNCompleteColumn(),
+                        TextColumn("{task.fields[item]}"), TimeElapsedColumn(), TimeRemainingColumn(),
+                        console=console)
+    with progress:
+        bar = progress.add_task("bench", total=len(tasks), item="")
+
+        def done(k, value):
+            result, _, seconds = value
+            results[k] = result
+            name = result.get("clip") or f"{result['family']}#{result['index']}"
+            times[name] = round(seconds, 2)
+            progress.update(bar, advance=1, item=name if "failed" not in result else f"[red]{name}")
+        if workers == 1:
+            for k in order:
+                done(k, _run_task(tasks[k]))
+        else:
+            with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+                futures = {k: pool.submit(_run_task, tasks[k]) for k in order}
+                pending = dict(futures)
+                while pending:
+                    for k in list(pending):
+                        if pending[k].done():
+                            done(k, pending.pop(k).result())
+                    time.sleep(0.05)
+    scenes = [r for r in results if r is not None and "clip" not in r]
+    flats = [r for r in results if r is not None and "clip" in r]
+    report = build_report(config, scenes, flats)
+    write_report(report, out)
+    wall = time.perf_counter() - start
+    (out / "timing.json").write_text(json.dumps({"wall_seconds": round(wall, 1), "workers": workers,
+                                                 "per_item_seconds": times}, indent=1) + "\n")
+    if config.plots:
+        from terrainforge.bench.plots import plot_metrics, plot_worst_cases, plot_flat
+        plot_metrics(report, out / "metrics.png")
+        if flats:
+            plot_flat(report, out / "flat_clips.png")
+        worst = worst_cases(scenes)
+        rendered = []
+        for family, index, why in worst:
+            result, rasters, _ = _scene_task(family, index, config.seed, config.pen_stride, config.baseline,
+                                             keep_rasters=True)
+            if rasters is not None:
+                path = out / f"worst_{family}_{index}.png"
+                plot_worst_cases(result, rasters, path, why)
+                rendered.append(path.name)
+        report["worst_case_plots"] = rendered
+        write_report(report, out)
+    show_table(report, console)
+    console.print(f"wrote {out}/report.md, report.json and plots in {wall:.0f} s ({workers} workers)")
+    return report
+
+
+def worst_cases(scenes: list[dict]) -> list[tuple[str, int, str]]:
+    """Per family: the instance where ours scores the lowest F1@5cm (ties: highest height error),
+    and the baseline's worst if it is another instance."""
+    picked = []
+    for family in sorted({r["family"] for r in scenes if "failed" not in r}):
+        rows = [r for r in scenes if r["family"] == family and "failed" not in r]
+        for method in ("ours", "baseline"):
+            worst = min(rows, key=lambda r: (r["methods"][method]["f5"],
+                                             -np.nan_to_num(r["methods"][method]["h_err_mean"])))
+            key = (family, worst["index"])
+            if key not in [(f, i) for f, i, _ in picked]:
+                picked.append((family, worst["index"], f"worst F1@5cm of {method}"))
+    return picked
+
+
+# ----------------------------------------------------------------------------- report
+def _nanmean(values) -> float:
+    v = np.array([x for x in values if x is not None], float)
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else float("nan")
+
+
+def aggregate(rows: list[dict]) -> dict[str, dict[str, float]]:
+    """Per method: height errors pooled over every ground-truth point; the others averaged over
+    instances (NaN ignored); pen_max the deepest over instances."""
+    out = {}
+    for method in METHODS:
+        errors = np.concatenate([np.asarray(r["errors"][method], float) for r in rows] or [np.zeros(0)])
+        agg = {"h_err_mean": float(errors.mean()) if len(errors) else float("nan"),
+               "h_err_p95": float(np.percentile(errors, 95)) if len(errors) else float("nan")}
+        for key in rows[0]["methods"][method]:
+            if key in agg:
+                continue
+            values = [r["methods"][method][key] for r in rows]
+            agg[key] = float(np.max(values)) if key == "pen_max" else _nanmean(values)
+        out[method] = agg
+    out["truth"] = {"pen_rate": _nanmean([r["truth"]["pen_rate"] for r in rows]),
+                    "pen_max": float(np.max([r["truth"]["pen_max"] for r in rows]))}
+    return out
+
+
+def build_report(config: BenchConfig, scenes: list[dict], flats: list[dict]) -> dict:
+    ok = [r for r in scenes if "failed" not in r]
+    families = sorted({r["family"] for r in scenes}, key=lambda f: (f == "examples", f))
+    summary = {}
+    for family in families:
+        rows = [r for r in ok if r["family"] == family]
+        if rows:
+            summary[family] = {"instances": len(rows), **aggregate(rows)}
+    synthetic = [r for r in ok if r["family"] != "examples"] or ok
+    if synthetic:
+        summary["overall"] = {"instances": len(synthetic), **aggregate(synthetic)}
+    flat_summary = {}
+    if flats:
+        for method in METHODS:
+            flat_summary[method] = {
+                "raised_area": _nanmean([f["methods"][method]["raised_area"] for f in flats]),
+                "raised_components": _nanmean([f["methods"][method]["raised_components"] for f in flats]),
+                "clips_with_false_support": int(sum(f["methods"][method]["raised_components"] > 0 for f in flats)),
+                "pen_rate": _nanmean([f["methods"][method]["pen_rate"] for f in flats]),
+            }
+    wins = {}
+    for family, agg in summary.items():
+        wins[family] = {key: _better(agg["ours"].get(key), agg["baseline"].get(key), higher)
+                        for key, _, _, higher in COLUMNS}
+    config_dict = asdict(config)
+    config_dict.pop("out")
+    config_dict.pop("quiet")
+    return {"format": "terrainforge.bench/1", "config": config_dict,
+            "instances_per_family": config.num_instances(), "summary": summary, "ours_vs_baseline": wins,
+            "flat": {"summary": flat_summary, "clips": flats},
+            "failed": [r for r in scenes if "failed" in r], "instances": ok}
+
+
+def _better(ours, base, higher: bool) -> str:
+    if ours is None or base is None or not (math.isfinite(ours) and math.isfinite(base)):
+        return "n/a"
+    if abs(ours - base) <= 1e-3 * max(1.0, abs(base)):
+        return "tie"
+    return "ours" if (ours > base) == higher else "baseline"
+
+
+def _fmt(value, scale=1) -> str:
+    if value is None or not math.isfinite(value):
+        return "–"
+    v = value * scale
+    return f"{v:.1f}" if scale != 1 else f"{v:.3f}"
+
+
+def table_rows(report: dict, skip=()) -> list[list[str]]:
+    rows = []
+    for family, agg in report["summary"].items():
+        for method in METHODS:
+            rows.append([family, method, str(agg["instances"])] +
+                        [_fmt(agg[method].get(key), scale) for key, _, scale, _ in COLUMNS if key not in skip])
+    return rows
+
+
+def flat_rows(report: dict) -> list[list[str]]:
+    rows = []
+    for clip in report["flat"]["clips"]:
+        cells = [clip["clip"], f"{clip['seconds']:.0f}"]
+        for method in METHODS:
+            m = clip["methods"][method]
+            cells.append(f"{m['raised_area']:.3f} / {m['raised_components']}")
+        rows.append(cells)
+    return rows
+
+
+def show_table(report: dict, console) -> None:
+    from rich.table import Table
+    table = Table(title="terrainforge bench: ours vs 2.5D height-field baseline")
+    for name in ["family", "method", "n"] + [label for key, label, _, _ in COLUMNS if key not in CONSOLE_SKIP]:
+        table.add_column(name, justify="left" if name in ("family", "method") else "right",
+                         no_wrap=name in ("family", "method"))
+    previous = None
+    for row in table_rows(report, CONSOLE_SKIP):
+        if previous is not None and row[0] != previous:
+            table.add_section()
+        previous = row[0]
+        table.add_row(*row)
+    console.print(table)
+    if report["flat"]["clips"]:
+        flat = Table(title="real flat clips: false raised support, area m² / components")
+        for name in ["clip", "s", *METHODS]:
+            flat.add_column(name)
+        for row in flat_rows(report):
+            flat.add_row(*row)
+        console.print(flat)
+    for failure in report["failed"]:
+        console.print(f"[red]failed[/red] {failure['family']}#{failure['index']}: {failure['failed']}")
+
+
+def write_report(report: dict, out: Path) -> None:
+    (out / "report.json").write_text(json.dumps(_clean(report), indent=1, default=_json_default) + "\n")
+    lines = ["# terrainforge bench", "",
+             f"Seed {report['config']['seed']}, {report['instances_per_family']} instances per family "
+             f"({'quick' if report['config']['quick'] else 'full'} suite). `ours`: the annotation pipeline's "
+             "boxes; `baseline`: 2.5D height field (plateaus, merging, carving) on the detected contacts "
+             "above the floor; `baseline_sup`: the same height field on our filtered supports (reference). "
+             "Metric definitions: docs/bench.md.", "",
+             "| " + " | ".join(["family", "method", "n"] + [label for _, label, _, _ in COLUMNS]) + " |",
+             "|" + "---|" * (3 + len(COLUMNS))]
+    lines += ["| " + " | ".join(row) + " |" for row in table_rows(report)]
+    lines += ["", "Truth reference penetration (generator's own contact softness): " + ", ".join(
+        f"{f} {_fmt(a['truth']['pen_max'], 100)} cm" for f, a in report["summary"].items()), ""]
+    lines += ["## Ours vs baseline", "", "| family | " + " | ".join(label for _, label, _, _ in COLUMNS) + " |",
+              "|---|" + "---|" * len(COLUMNS)]
+    for family, wins in report["ours_vs_baseline"].items():
+        lines.append(f"| {family} | " + " | ".join(wins[key] for key, _, _, _ in COLUMNS) + " |")
+    if report["flat"]["clips"]:
+        lines += ["", "## Real flat clips (no terrain): false raised support", "",
+                  "area m² / components >= 25 cm²", "", "| clip | s | " + " | ".join(METHODS) + " |",
+                  "|---|---|" + "---|" * len(METHODS)]
+        lines += ["| " + " | ".join(row) + " |" for row in flat_rows(report)]
+    if report["failed"]:
+        lines += ["", "## Instances the generator could not make", ""]
+        lines += [f"- {f['family']}#{f['index']}: {f['failed']}" for f in report["failed"]]
+    plots = ["metrics.png"] + (["flat_clips.png"] if report["flat"]["clips"] else []) + report.get("worst_case_plots", [])
+    lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def _clean(value):
+    """NaN and infinities as null (strict JSON)."""
+    if isinstance(value, dict):
+        return {k: _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (float, np.floating)) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _json_default(value):
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (tuple, set)):
+        return list(value)
+    raise TypeError(type(value).__name__)
