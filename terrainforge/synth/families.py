@@ -525,3 +525,75 @@ def _register(family: Family) -> None:
 
 
 _register(Family("box", "box", BoxParams, _box_scene, BoxParams.__doc__))
+
+
+# ============================================================================ stairs and adjacent heights
+def _tread_walk(tops: list[tuple[float, float, float]], rng, foot_back: float = 0.02, sw: float = 0.55,
+                sh: float = 0.32, first_gap: float = 0.22, plan_terrain: Terrain | None = None,
+                boxes=None) -> tuple[np.ndarray, list]:
+    """Walk from the origin onto a row of supports (x0, x1, top) along +x, step-to (left leads,
+    right joins on each), standing finally on the last one. Soles land `foot_back` behind the
+    middle of each tread (the last: just past its near edge)."""
+    terrain = plan_terrain or Terrain(tuple(boxes))
+    w = _jit(rng, STANCE_HALF_WIDTH, 0.05)
+    tl = Timeline(terrain, [0.0, w, 0.0], [0.0, -w, 0.0], toe_off=0.2)
+    sw, sh = _jit(rng, sw), _jit(rng, sh)
+    tl.hold(_jit(rng, 0.5))
+    x0 = tops[0][0]
+    x_trail = x0 - FOOT_HALF_LENGTH - first_gap
+    x_lead = x0 - FOOT_HALF_LENGTH - first_gap + 0.1
+    tl.step("left", [x_lead, w, 0.0], shift_duration=sh, swing_duration=sw)
+    tl.step("right", [x_trail, -w, 0.0], shift_duration=sh, swing_duration=sw)
+    for i, (a, b, z) in enumerate(tops):
+        if i == len(tops) - 1:
+            x = a + min(0.3, (b - a) / 2 - foot_back)
+        else:
+            x = (a + b) / 2 - foot_back
+        tl.step("left", [x, w, z], shift_duration=sh, swing_duration=sw)
+        tl.step("right", [x, -w, z], shift_duration=sh, swing_duration=sw, fwd=-0.2, carry=0.7)
+    tl.shift("both", sh).hold(_jit(rng, 1.0))
+    plan = tl.build()
+    return _solve(plan.targets(), plan.stance), plan.contacts
+
+
+@dataclass(frozen=True)
+class StairsParams:
+    """A straight flight of `steps` risers (2-6; the last box is the top landing, `landing_depth`
+    deep), each tread its own `stairs` box down to the floor; climbed step-to (both feet on every
+    tread). Rise 0.10-0.20, run 0.25-0.35; at rise > 0.18 the run is at least 0.28 (on shorter
+    treads the trailing shin meets the next riser's edge)."""
+
+    steps: int = 3
+    rise: float = 0.15
+    run: float = 0.30
+    width: float = 0.8
+    landing_depth: float = 0.6
+    distance: float = 0.45
+
+    @classmethod
+    def sample(cls, rng) -> "StairsParams":
+        rise = _u(rng, 0.10, 0.20)
+        run = _u(rng, 0.28 if rise > 0.18 else 0.25, 0.35)
+        return cls(steps=int(rng.integers(2, 7)), rise=rise, run=run, width=_u(rng, 0.6, 1.2),
+                   landing_depth=_u(rng, 0.45, 0.7), distance=_u(rng, 0.4, 0.6))
+
+    def boxes(self) -> list[Box]:
+        out = []
+        for i in range(self.steps):
+            x0 = self.distance + i * self.run
+            x1 = x0 + (self.landing_depth if i == self.steps - 1 else self.run)
+            out.append(Box.from_extent([x0, -self.width / 2, 0.0], [x1, self.width / 2, (i + 1) * self.rise],
+                                       category="stairs"))
+        return out
+
+
+def _stairs_up_scene(p: StairsParams, rng) -> Scene:
+    boxes = p.boxes()
+    tops = [(b.corners()[:, 0].min(), b.corners()[:, 0].max(), b.top_face_height()) for b in boxes]
+    sw = 0.55 if p.steps <= 4 else 0.5
+    back = float(np.clip(0.02 + (p.rise - 0.14) * 1.2, 0.02, p.run / 2 - FOOT_HALF_LENGTH + 0.02))
+    qpos, contacts = _tread_walk(tops, rng, boxes=boxes, sw=sw, sh=0.32 if p.steps <= 4 else 0.28, foot_back=back)
+    return Scene(qpos, boxes, ["tread"] * (p.steps - 1) + ["landing"], list(range(p.steps)), contacts, "stairs")
+
+
+_register(Family("stairs_up", "stairs", StairsParams, _stairs_up_scene, StairsParams.__doc__))
