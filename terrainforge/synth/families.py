@@ -529,28 +529,31 @@ _register(Family("box", "box", BoxParams, _box_scene, BoxParams.__doc__))
 
 # ============================================================================ stairs and adjacent heights
 def _tread_walk(tops: list[tuple[float, float, float]], rng, foot_back: float = 0.02, sw: float = 0.55,
-                sh: float = 0.32, first_gap: float = 0.22, plan_terrain: Terrain | None = None,
-                boxes=None) -> tuple[np.ndarray, list]:
+                sh: float = 0.32, lead_gap: float = 0.12, trail_gap: float = 0.22,
+                plan_terrain: Terrain | None = None, boxes=None, stances=None) -> tuple[np.ndarray, list]:
     """Walk from the origin onto a row of supports (x0, x1, top) along +x, step-to (left leads,
     right joins on each), standing finally on the last one. Soles land `foot_back` behind the
-    middle of each tread (the last: just past its near edge)."""
+    middle of each tread, or at the x positions `stances[i]` (a list per support)."""
     terrain = plan_terrain or Terrain(tuple(boxes))
     w = _jit(rng, STANCE_HALF_WIDTH, 0.05)
     tl = Timeline(terrain, [0.0, w, 0.0], [0.0, -w, 0.0], toe_off=0.2)
     sw, sh = _jit(rng, sw), _jit(rng, sh)
     tl.hold(_jit(rng, 0.5))
     x0 = tops[0][0]
-    x_trail = x0 - FOOT_HALF_LENGTH - first_gap
-    x_lead = x0 - FOOT_HALF_LENGTH - first_gap + 0.1
+    x_trail = x0 - FOOT_HALF_LENGTH - trail_gap
+    x_lead = x0 - FOOT_HALF_LENGTH - lead_gap
     tl.step("left", [x_lead, w, 0.0], shift_duration=sh, swing_duration=sw)
     tl.step("right", [x_trail, -w, 0.0], shift_duration=sh, swing_duration=sw)
     for i, (a, b, z) in enumerate(tops):
-        if i == len(tops) - 1:
-            x = a + min(0.3, (b - a) / 2 - foot_back)
+        if stances is not None:
+            xs = stances[i]
+        elif i == len(tops) - 1:
+            xs = [a + min(0.3, (b - a) / 2 - foot_back)]
         else:
-            x = (a + b) / 2 - foot_back
-        tl.step("left", [x, w, z], shift_duration=sh, swing_duration=sw)
-        tl.step("right", [x, -w, z], shift_duration=sh, swing_duration=sw, fwd=-0.2, carry=0.7)
+            xs = [(a + b) / 2 - foot_back]
+        for x in xs:
+            tl.step("left", [x, w, z], shift_duration=sh, swing_duration=sw)
+            tl.step("right", [x, -w, z], shift_duration=sh, swing_duration=sw, fwd=-0.2, carry=0.7)
     tl.shift("both", sh).hold(_jit(rng, 1.0))
     plan = tl.build()
     return _solve(plan.targets(), plan.stance), plan.contacts
@@ -597,3 +600,58 @@ def _stairs_up_scene(p: StairsParams, rng) -> Scene:
 
 
 _register(Family("stairs_up", "stairs", StairsParams, _stairs_up_scene, StairsParams.__doc__))
+
+
+@dataclass(frozen=True)
+class AdjacentParams:
+    """Two or three platforms (`box`) side by side along the walking direction, flush with each
+    other, at different heights: the robot steps up onto the first and across onto the others
+    (step-to, two stances on a deep platform), standing on the last. Each next surface is
+    `deltas[i]` higher (0.05-0.15 m), never lower: a flat-footed G1 stepping down even 4-6 cm
+    catches the toe of its trailing foot on the edge it leaves (stairs_down handles descents)."""
+
+    first: float = 0.15
+    deltas: tuple = (0.1,)
+    depths: tuple = (0.45, 0.6)
+    widths: tuple = (0.8, 0.8)
+    lateral: tuple = (0.0, 0.0)
+    distance: float = 0.5
+
+    @classmethod
+    def sample(cls, rng) -> "AdjacentParams":
+        n = int(rng.integers(2, 4))
+        deltas = [_u(rng, 0.05, 0.15)]
+        if n == 3:
+            deltas.append(_u(rng, 0.05, 0.12))
+        return cls(first=_u(rng, 0.08, 0.18), deltas=tuple(deltas),
+                   depths=tuple(_u(rng, 0.4, 0.6) for _ in range(n)),
+                   widths=tuple(_u(rng, 0.6, 1.1) for _ in range(n)),
+                   lateral=tuple(_u(rng, -0.08, 0.08) for _ in range(n)), distance=_u(rng, 0.45, 0.65))
+
+    def boxes(self) -> list[Box]:
+        out, x, z = [], self.distance, self.first
+        for i, (d, w, y) in enumerate(zip(self.depths, self.widths, self.lateral)):
+            if i > 0:
+                z += self.deltas[i - 1]
+            out.append(Box.from_extent([x, y - w / 2, 0.0], [x + d, y + w / 2, z], category="box"))
+            x += d
+        return out
+
+
+def _adjacent_scene(p: AdjacentParams, rng) -> Scene:
+    boxes = p.boxes()
+    tops = [(b.corners()[:, 0].min(), b.corners()[:, 0].max(), b.top_face_height()) for b in boxes]
+    stances = []
+    for i, (a, b, z) in enumerate(tops):
+        up_next = i + 1 < len(tops) and tops[i + 1][2] > z
+        near = a + FOOT_HALF_LENGTH + 0.07
+        far = b - FOOT_HALF_LENGTH - (0.16 if up_next else 0.1)
+        if i == len(tops) - 1:
+            far = min(far, near + 0.15)
+        stances.append([near, far] if far - near > 0.12 else [(near + far) / 2])
+    qpos, contacts = _tread_walk(tops, rng, boxes=boxes, sw=0.55, sh=0.3, lead_gap=0.06, trail_gap=0.16,
+                                 stances=stances)
+    return Scene(qpos, boxes, ["platform"] * len(boxes), list(range(len(boxes))), contacts, "box")
+
+
+_register(Family("adjacent_heights", "box", AdjacentParams, _adjacent_scene, AdjacentParams.__doc__))
