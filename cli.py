@@ -43,6 +43,23 @@ def export(data: str = typer.Argument(..., help="Dataset file or folder."),
 
 
 @terrainforge_app.command()
+def bench(out: str = typer.Option("bench", "--out", "-o", help="Folder for report.md, report.json and the PNG plots."),
+          quick: bool = typer.Option(False, "--quick", help="2 instances per family and 2 real clips (a minute or two)."),
+          seed: int = typer.Option(0, "--seed", help="Seed of the scene instances (same seed, same report)."),
+          instances: int = typer.Option(None, "--instances", help="Instances per family (default 20; --quick 2)."),
+          family: list[str] = typer.Option(None, "--family", help="Only these scene families (repeatable)."),
+          no_real: bool = typer.Option(False, "--no-real", help="Skip the real flat clips."),
+          no_plots: bool = typer.Option(False, "--no-plots", help="Skip the PNG plots."),
+          workers: int = typer.Option(None, "--workers", help="Worker processes (default min(2, cores))."),
+          quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table.")):
+    """Annotation accuracy against ground truth: ours vs a 2.5D height-field baseline."""
+    from terrainforge.bench.run import BenchConfig, run_bench
+    run_bench(BenchConfig(out=out, quick=quick, seed=seed, instances=instances,
+                          families=tuple(family) if family else None, real=not no_real,
+                          plots=not no_plots, workers=workers, quiet=quiet))
+
+
+@terrainforge_app.command()
 def params():
     """Print the default stage parameters as TOML (edit and pass with --config)."""
     from terrainforge import commands

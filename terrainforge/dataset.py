@@ -54,7 +54,11 @@ SCHEMA = pa.schema([
     # Extra columns (allowed by the contract: more may be added, none renamed).
     ("contact_seconds", pa.float32()),        # seconds with at least one contact on a raised primitive
     ("num_contact_points", pa.int32()),       # contact points kept after the penetration filter
+    ("penetration_max", pa.float32()),        # deepest robot entry into the clip's own primitives (m)
+    ("penetration_rate", pa.float32()),       # share of frames entering them deeper than 1 cm
+    ("contacts_on_support", pa.float32()),    # share of detected contacts within 2 cm of a primitive or the floor
 ])
+VALIDATION_COLUMNS = ("penetration_max", "penetration_rate", "contacts_on_support")
 
 
 @dataclass(frozen=True)
@@ -107,6 +111,9 @@ class ClipRecord:
     fps: float = 50.0
     contact_seconds: float = 0.0
     num_contact_points: int = 0
+    penetration_max: float = 0.0
+    penetration_rate: float = 0.0
+    contacts_on_support: float = float("nan")
     extra: dict = field(default_factory=dict)
 
     @property
@@ -132,6 +139,9 @@ def records_to_table(records: Sequence[ClipRecord]) -> pa.Table:
         "primitives": [[p.to_dict() for p in r.primitives] for r in records],
         "contact_seconds": [float(r.contact_seconds) for r in records],
         "num_contact_points": [int(r.num_contact_points) for r in records],
+        "penetration_max": [float(r.penetration_max) for r in records],
+        "penetration_rate": [float(r.penetration_rate) for r in records],
+        "contacts_on_support": [float(r.contacts_on_support) for r in records],
     }
     arrays = []
     for name in SCHEMA.names:
@@ -278,5 +288,12 @@ def records_from_table(table: pa.Table) -> list[ClipRecord]:
             category=row["category"], fps=row["fps"],
             primitives=tuple(Primitive.from_dict(p) for p in row["primitives"]),
             contact_seconds=row.get("contact_seconds") or 0.0,
-            num_contact_points=row.get("num_contact_points") or 0))
+            num_contact_points=row.get("num_contact_points") or 0,
+            penetration_max=_or(row.get("penetration_max"), 0.0),
+            penetration_rate=_or(row.get("penetration_rate"), 0.0),
+            contacts_on_support=_or(row.get("contacts_on_support"), float("nan"))))
     return records
+
+
+def _or(value, default: float) -> float:
+    return default if value is None else float(value)

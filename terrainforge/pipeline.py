@@ -23,6 +23,7 @@ from terrainforge.motion import Motion
 from terrainforge.params import PipelineParams
 from terrainforge.penetration import RobotVolume, filter_penetrating
 from terrainforge.replay import Replay, replay
+from terrainforge.validate import Validation, validate_clip
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,7 @@ class Annotation:
     supports: Contacts          # terrain contacts that survived the filters
     labels: np.ndarray          # cluster label per support contact
     fits: tuple[BoxFit, ...]    # the boxes, aligned with `primitives`
+    validation: Validation = Validation()   # physical checks of the result (terrainforge.validate)
 
     @property
     def contact_seconds(self) -> float:
@@ -74,7 +76,8 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams()) -> A
     cats, clip_category = categorize(fits, supports, floor_z, params.categorize)
     primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))
     return Annotation(floor_z=floor_z, primitives=primitives, category=clip_category,
-                      contacts=contacts, supports=supports, labels=labels, fits=tuple(fits))
+                      contacts=contacts, supports=supports, labels=labels, fits=tuple(fits),
+                      validation=validate_clip(rep, primitives, floor_z, contacts))
 
 
 def annotate_motion(motion: Motion, model: mujoco.MjModel,
@@ -86,4 +89,7 @@ def to_record(annotation: Annotation, motion: Motion, clip_id: str, source: str)
     return ClipRecord(clip_id=clip_id, source=source, qpos=motion.qpos, floor_z=annotation.floor_z,
                       category=annotation.category, primitives=annotation.primitives, fps=motion.fps,
                       contact_seconds=annotation.contact_seconds / motion.fps,
-                      num_contact_points=len(annotation.supports))
+                      num_contact_points=len(annotation.supports),
+                      penetration_max=annotation.validation.penetration_max,
+                      penetration_rate=annotation.validation.penetration_rate,
+                      contacts_on_support=annotation.validation.contacts_on_support)

@@ -75,8 +75,7 @@ def plot_worst_cases(result: dict, rasters, path: Path, why: str) -> None:
     vmin = rasters.floor_z
     true_raised = rasters.heights["truth"] > rasters.floor_z + 0.05
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4.6), sharex=True, sharey=True)
-    cmap = plt.get_cmap("viridis").copy()
-    cmap.set_under("white")
+    cmap = plt.get_cmap("viridis").with_extremes(under="white")
     xs = grid.origin[0] + (np.arange(grid.nx) + 0.5) * grid.cell
     ys = grid.origin[1] + (np.arange(grid.ny) + 0.5) * grid.cell
     for ax, name in zip(axes, names):
