@@ -238,6 +238,10 @@ class EnvConfig:
     randomize : bool, default True
         Domain randomization (startup, pushes, forces, mask, reference noise); off for evaluation.
     friction_static, friction_dynamic, restitution : (float, float)
+    contact_min_damping_ratio : float, default 0.7
+        Floor of the contact damping ratio that restitution maps to: MuJoCo has no bounce
+        threshold, and a lower ratio makes resting foot contacts ring (ankle accelerations of
+        hundreds of rad/s^2 while standing still).
     mass_scale : (float, float)
         Wrist/torso mass multiplier.
     torso_com_x, torso_com_yz : float
@@ -285,6 +289,7 @@ class EnvConfig:
     friction_static: tuple = (0.3, 1.6)
     friction_dynamic: tuple = (0.3, 1.2)
     restitution: tuple = (0.0, 0.5)
+    contact_min_damping_ratio: float = 0.7
     mass_scale: tuple = (0.8, 2.5)
     torso_com_x: float = 0.025
     torso_com_yz: float = 0.05

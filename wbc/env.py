@@ -18,7 +18,7 @@ from wbc.config import EnvConfig
 from wbc.data import DT, AdaptiveSampler, MotionLibrary
 from wbc.observations import (
     axis_angle_quat, body_poses_in_frame, cross, critic_observation, proprioception, quat_mul,
-    quat_rotate, quat_rotate_inv, quat_to_6d, quat_conj, reference_window, yaw_of, yaw_quat)
+    quat_rotate, quat_rotate_inv, quat_to_mat, yaw_of, yaw_quat)
 from wbc.rewards import ANCHOR, TrackState, compute_rewards, recovery_gate
 from wbc.robot_sim import (
     FOOT_BODIES, build_scene, copy_model, default_joint_pose, lowest_collision_z, set_boxes)
@@ -106,7 +106,29 @@ class TrackingEnv:
         self.box_clip = np.full(n, -1)
         self.fall_inclination = cfg.fall_inclination_start
         self.fall_success_ema = 0.0
-        self.buf = {}
+        self.started = False
+        self._geom_body = L.model.geom_bodyid.copy()
+        self._undesired_bodies = np.where(L.undesired_body_mask)[0]
+        self._precompute_reference()
+        self._alloc()
+
+    #: state_dict() restores the episodes exactly (physics, buffers, timers): a resumed run continues
+    resumes_episodes = True
+
+    def _precompute_reference(self) -> None:
+        """Per library frame, the state-independent parts of a 44-d reference frame (joint
+        positions minus default, frame-to-frame root step in the previous root frame, gravity in
+        the reference-root frame) and the reference-root rotation matrix."""
+        lib = self.library
+        q, p = lib.qpos[:, 3:7], lib.qpos[:, :3]
+        static = np.zeros((len(lib.qpos), 44))
+        static[:, :29] = lib.qpos[:, 7:] - self.default_pose
+        prev = np.maximum(np.arange(len(q)) - 1, 0)    # a clip's first frame is never a "next" frame
+        static[:, 35:38] = quat_rotate_inv(q[prev], p - p[prev])
+        static[:, 41:44] = quat_rotate_inv(q, np.broadcast_to([0.0, 0.0, -1.0], p.shape))
+        self._ref_static = static
+        self._ref_root_mat = quat_to_mat(q)
+        self._offs = np.arange(1, self.cfg.num_future_frames + 1)[None]
 
     # --- physics ------------------------------------------------------------------------------
 
@@ -133,21 +155,24 @@ class TrackingEnv:
             self._gather_one(i)
 
     def _gather_one(self, i) -> None:
+        """Copy what observations and rewards need from env i's MjData (runs in its worker)."""
         L, b = self.layout, self.buf
-        m, d = self.models[i], self.datas[i]
+        d = self.datas[i]
         b["qpos"][i] = d.qpos
         b["qvel"][i] = d.qvel
         b["qacc"][i] = d.qacc
-        b["xpos"][i] = d.xpos[L.tracked_body]
-        b["xquat"][i] = d.xquat[L.tracked_body]
-        b["cvel"][i] = d.cvel[L.tracked_body]
+        tb = L.tracked_body
+        b["xpos"][i] = d.xpos[tb]
+        b["xquat"][i] = d.xquat[tb]
+        b["xmat"][i] = d.xmat[tb]
+        b["cvel"][i] = d.cvel[tb]
         b["com"][i] = d.subtree_com[1]
         b["acc"][i] = d.sensordata[L.torso_acc_sensor:L.torso_acc_sensor + 3]
         nc = d.ncon
         if nc:
-            bodies = m.geom_bodyid[d.contact.geom[:nc]]
-            b["undesired"][i] = len(np.unique(bodies[L.undesired_body_mask[bodies]]))
-            b["foot"][i] = [np.any(bodies == fb) for fb in self.foot_body]
+            count = np.bincount(self._geom_body[d.contact.geom[:nc].ravel()], minlength=len(L.undesired_body_mask))
+            b["undesired"][i] = np.count_nonzero(count[self._undesired_bodies])
+            b["foot"][i] = count[self.foot_body] > 0
         else:
             b["undesired"][i] = 0
             b["foot"][i] = False
@@ -155,7 +180,7 @@ class TrackingEnv:
     def _alloc(self) -> None:
         n, nb = self.num_envs, len(self.layout.tracked_body)
         self.buf = {"qpos": np.zeros((n, 36)), "qvel": np.zeros((n, 35)), "qacc": np.zeros((n, 35)),
-                    "xpos": np.zeros((n, nb, 3)), "xquat": np.zeros((n, nb, 4)),
+                    "xpos": np.zeros((n, nb, 3)), "xquat": np.zeros((n, nb, 4)), "xmat": np.zeros((n, nb, 9)),
                     "cvel": np.zeros((n, nb, 6)), "com": np.zeros((n, 3)), "acc": np.zeros((n, 3)),
                     "undesired": np.zeros(n, np.int64), "foot": np.zeros((n, 2), bool)}
         self.targets = np.zeros((n, 29))
@@ -167,83 +192,105 @@ class TrackingEnv:
         lib = self.library
         return idx, lib.body_pos[idx], lib.body_quat[idx]
 
-    def _track_state(self) -> TrackState:
+    def _track_state(self, ids=None) -> TrackState:
         b, lib, L = self.buf, self.library, self.layout
-        idx = self.library.frame_index(self.clip, self.frame)
+        sel = slice(None) if ids is None else ids
+        idx = self.library.frame_index(self.clip[sel], self.frame[sel])
         rp, rq = lib.body_pos[idx], lib.body_quat[idx]
         rv, rw = lib.body_lin_vel[idx], lib.body_ang_vel[idx]
-        pos, quat = b["xpos"], b["xquat"]
-        ang = b["cvel"][..., :3]
-        lin = b["cvel"][..., 3:] + cross(ang, pos - b["com"][:, None])
+        pos, quat, cvel, qpos, qvel = b["xpos"][sel], b["xquat"][sel], b["cvel"][sel], b["qpos"][sel], b["qvel"][sel]
+        ang = cvel[..., :3]
+        lin = cvel[..., 3:] + cross(ang, pos - b["com"][sel][:, None])
         # re-anchor the reference to the robot anchor's x, y and yaw (z from the reference)
         dyaw = yaw_quat(yaw_of(quat[:, ANCHOR]) - yaw_of(rq[:, ANCHOR]))
         dq = np.broadcast_to(dyaw[:, None], rq.shape)
         anchor = np.concatenate([pos[:, ANCHOR, :2], rp[:, ANCHOR, 2:]], axis=-1)
         rel_pos = anchor[:, None] + quat_rotate(dq, rp - rp[:, ANCHOR:ANCHOR + 1])
-        jq = b["qpos"][:, L.joint_qpos]
+        scale = self.action_scale
         return TrackState(
             body_pos=pos, body_quat=quat, body_lin_vel=lin, body_ang_vel=ang,
             ref_body_pos=rp, ref_body_quat=rq, ref_body_pos_rel=rel_pos,
             ref_body_quat_rel=quat_mul(dq, rq), ref_body_lin_vel=quat_rotate(dq, rv),
-            ref_body_ang_vel=quat_rotate(dq, rw), joint_pos=jq, joint_vel=b["qvel"][:, L.joint_dof],
-            joint_acc=b["qacc"][:, L.joint_dof], soft_lower=self.soft_lower, soft_upper=self.soft_upper,
-            action=self.action, prev_action=self.prev_action,
-            undesired_contacts=b["undesired"], root_ang_vel=b["qvel"][:, 3:6])
+            ref_body_ang_vel=quat_rotate(dq, rw), joint_pos=qpos[:, L.joint_qpos], joint_vel=qvel[:, L.joint_dof],
+            joint_acc=b["qacc"][sel][:, L.joint_dof], soft_lower=self.soft_lower, soft_upper=self.soft_upper,
+            action=self.action[sel] * scale, prev_action=self.prev_action[sel] * scale,
+            undesired_contacts=b["undesired"][sel], root_ang_vel=qvel[:, 3:6])
 
     # --- observations -------------------------------------------------------------------------
 
-    def _prop(self) -> np.ndarray:
+    def _prop(self, ids=None) -> np.ndarray:
         b, L = self.buf, self.layout
-        default = self.default_pose + self.joint_offset
-        return proprioception(b["qpos"][:, 3:7], b["qvel"][:, 3:6], b["acc"],
-                              b["qpos"][:, L.joint_qpos] - default, b["qvel"][:, L.joint_dof])
+        sel = slice(None) if ids is None else ids
+        qpos, qvel = b["qpos"][sel], b["qvel"][sel]
+        default = self.default_pose + self.joint_offset[sel]
+        return proprioception(qpos[:, 3:7], qvel[:, 3:6], b["acc"][sel],
+                              qpos[:, L.joint_qpos] - default, qvel[:, L.joint_dof])
 
-    def _observe(self, s: TrackState, prop: np.ndarray, noise: bool = True) -> Observations:
+    def _observe(self, s: TrackState, prop: np.ndarray, noise: bool = True, ids=None) -> Observations:
+        """Observations of all envs (ids None) or of `ids` (then `s` and `prop` are of those).
+
+        Vectorized over envs: the reference window's state-independent parts come from the
+        per-frame table; only the robot-relative rotation and translation are computed per step."""
         cfg, lib, b = self.cfg, self.library, self.buf
-        f = cfg.num_future_frames
-        offs = np.arange(1, f + 1)
-        idx = lib.frame_index(self.clip[:, None], self.frame[:, None] + offs[None])
-        prev = lib.frame_index(self.clip[:, None], self.frame[:, None] + offs[None] - 1)
-        root_pos, root_quat = b["qpos"][:, :3], b["qpos"][:, 3:7]
-        args = (lib.qpos[idx, 7:] - self.default_pose, lib.qpos[idx, :3], lib.qpos[idx, 3:7],
-                lib.qpos[prev, :3], lib.qpos[prev, 3:7], root_pos, root_quat)
-        ref_clean = reference_window(*args)
-        ref = reference_window(*args, mask=self.mask)
+        sel = slice(None) if ids is None else ids
+        clip, frame, mask = self.clip[sel], self.frame[sel], self.mask[sel]
+        n, f = len(clip), cfg.num_future_frames
+        raw = frame[:, None] + self._offs                                   # (n, f)
+        last = (lib.clip_length[clip] - 1)[:, None]
+        idx = lib.clip_start[clip][:, None] + np.minimum(raw, last)
+        win = self._ref_static[idx]                                          # (n, f, 44) copy
+        win[..., 35:38] *= (raw <= last)[..., None]                          # repeated last frame: no step
+        mats = b["xmat"][sel].reshape(n, -1, 3, 3)
+        root_r = mats[:, ANCHOR]                                             # anchor = root (pelvis)
+        root_rt = np.swapaxes(root_r, 1, 2)
+        win[..., 29:35] = (root_rt[:, None] @ self._ref_root_mat[idx])[..., :2].reshape(n, f, 6)
+        root_pos = b["qpos"][sel, :3]
+        win[..., 38:41] = (lib.qpos[idx, :3] - root_pos[:, None]) @ root_r    # R^T v as row vectors
+        ref_clean = win.reshape(n, f * 44).astype(np.float32)
+        ref = ref_clean.copy()
         if noise and cfg.randomize and cfg.ref_noise > 0:
-            ref = ref + dr.reference_noise(self.rng, ref.shape, cfg.ref_noise)
-            ref.reshape(self.num_envs, f, 44)[:, :, 38:41] *= ~self.mask[:, None, None]
-        # privileged critic observation
-        a_pos, a_quat = s.body_pos[:, ANCHOR], s.body_quat[:, ANCHOR]
-        rob_p, rob_r = body_poses_in_frame(s.body_pos, s.body_quat, a_pos, a_quat)
-        ref_p, ref_r = body_poses_in_frame(s.ref_body_pos_rel, s.ref_body_quat_rel, a_pos, a_quat)
-        aq = np.broadcast_to(a_quat[:, None], s.body_lin_vel.shape[:-1] + (4,))
-        critic = critic_observation([
+            ref += dr.reference_noise(self.rng, ref.shape, cfg.ref_noise)
+        ref.reshape(n, f, 44)[mask, :, 38:41] = 0.0
+        # privileged critic observation, blocks written in place
+        a_pos = s.body_pos[:, ANCHOR]
+        ref_rel_mats = quat_to_mat(s.ref_body_quat_rel)
+        blocks = (
             ref_clean,
-            quat_rotate_inv(a_quat, s.ref_body_pos[:, ANCHOR] - a_pos),
-            quat_to_6d(quat_mul(quat_conj(a_quat), s.ref_body_quat[:, ANCHOR])),
-            rob_p, rob_r, ref_p, ref_r,
-            quat_rotate_inv(aq, s.body_lin_vel), quat_rotate_inv(aq, s.body_ang_vel),
-            quat_rotate_inv(root_quat, b["qvel"][:, :3]),
-            self.history,
-            np.stack([self.mask.astype(np.float32), self.gate, self.friction,
-                      b["foot"][:, 0], b["foot"][:, 1]], axis=-1),
-        ], self.critic_dim)
-        return Observations(prop=prop, prev_action=self.prev_action.astype(np.float32), ref=ref.astype(np.float32),
+            (s.ref_body_pos[:, ANCHOR] - a_pos)[:, None] @ root_r,
+            (root_rt @ quat_to_mat(s.ref_body_quat[:, ANCHOR]))[..., :2],
+            (s.body_pos - a_pos[:, None]) @ root_r,
+            (root_rt[:, None] @ mats)[..., :2],
+            (s.ref_body_pos_rel - a_pos[:, None]) @ root_r,
+            (root_rt[:, None] @ ref_rel_mats)[..., :2],
+            s.body_lin_vel @ root_r, s.body_ang_vel @ root_r,
+            b["qvel"][sel, None, :3] @ root_r,
+            self.history[sel],
+            np.stack([mask, self.gate[sel], self.friction[sel], b["foot"][sel, 0], b["foot"][sel, 1]], axis=-1),
+        )
+        critic = np.zeros((n, self.critic_dim), np.float32)
+        o = 0
+        for block in blocks:
+            k = block[0].size
+            critic[:, o:o + k] = block.reshape(n, k)
+            o += k
+        return Observations(prop=prop, prev_action=self.prev_action[sel].astype(np.float32), ref=ref,
                             ref_clean=ref_clean, critic=critic)
 
     def _push_history(self, prop: np.ndarray, ids=None) -> None:
-        frame = np.concatenate([prop, self.prev_action.astype(np.float32)], axis=-1)
         if ids is None:
-            self.history = np.roll(self.history, -1, axis=1)
-            self.history[:, -1] = frame
+            h = self.history
+            h[:, :-1] = h[:, 1:]
+            h[:, -1, :self.prop_dim] = prop
+            h[:, -1, self.prop_dim:] = self.prev_action
         else:
-            self.history[ids] = frame[ids, None]
+            self.history[ids, :, :self.prop_dim] = prop[:, None]
+            self.history[ids, :, self.prop_dim:] = self.prev_action[ids, None]
 
     # --- reset --------------------------------------------------------------------------------
 
     def reset(self) -> Observations:
-        self._alloc()
         self._reset_envs(np.arange(self.num_envs))
+        self.started = True
         s = self._track_state()
         prop = self._prop()
         self._push_history(prop, np.arange(self.num_envs))
@@ -335,7 +382,7 @@ class TrackingEnv:
         actions = np.asarray(actions, np.float64)
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions shape {actions.shape}, expected {(self.num_envs, self.num_actions)}")
-        if not self.buf:
+        if not self.started:
             raise RuntimeError("call reset() before step()")
         self.prev_action, self.action = self.action, np.nan_to_num(actions)
         self.targets = self.default_pose + self.joint_offset + self.action_scale * self.action
@@ -362,20 +409,22 @@ class TrackingEnv:
         self.sampler.update(self.clip[fail_ids], self.frame[fail_ids])
         prop = self._prop()
         self._push_history(prop)
+        obs = self._observe(s, prop)          # every env; rows of envs that end now are their final obs
         done = np.where(failed | truncated)[0]
         info: dict = {"reward_terms": terms, "terminations": parts, "gate": self.gate.astype(np.float32).copy()}
         if len(done):
-            info["final_obs"] = self._observe(s, prop)[done]
+            info["final_obs"] = obs[done]
             info["done_ids"] = done
             info["episode"] = {"return": self.episode_return[done].copy(),
                                "length": self.episode_step[done].copy(),
                                "failed": failed[done].copy(), "clip": self.clip[done].copy()}
             self._update_fall_curriculum(done)
             self._reset_envs(done)
-            s = self._track_state()
-            prop = self._prop()
-            self._push_history(prop, done)
-        obs = self._observe(s, prop)
+            prop_new = self._prop(done)
+            self._push_history(prop_new, done)
+            new = self._observe(self._track_state(done), prop_new, ids=done)
+            for name in ("prop", "prev_action", "ref", "ref_clean", "critic"):
+                getattr(obs, name)[done] = getattr(new, name)
         return StepResult(obs=obs, reward=reward, terminated=failed, truncated=truncated, info=info)
 
     def _update_fall_curriculum(self, done: np.ndarray) -> None:
@@ -388,15 +437,49 @@ class TrackingEnv:
 
     # --- resume -------------------------------------------------------------------------------
 
+    #: per-env episode arrays saved by state_dict()
+    EPISODE_STATE = ("clip", "frame", "episode_step", "action", "prev_action", "history", "mask",
+                     "mask_timer", "push_timer", "force_timer", "wrench", "fallen", "recovered",
+                     "episode_return", "gate", "box_clip")
+    #: MuJoCo state saved per env: time, qpos, qvel, act, warm start, ctrl, applied forces, ...
+    PHYSICS_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
     def state_dict(self) -> dict:
+        """Everything needed to continue the episodes exactly: sampler, RNG, fall curriculum, the
+        per-env episode arrays and each env's full MuJoCo integration state."""
+        spec = self.PHYSICS_STATE
+        physics = np.empty((self.num_envs, mujoco.mj_stateSize(self.layout.model, spec)))
+        for i, (m, d) in enumerate(zip(self.models, self.datas)):
+            mujoco.mj_getState(m, d, physics[i], spec)
         return {"sampler": self.sampler.state_dict(), "rng": self.rng.bit_generator.state,
-                "fall_inclination": self.fall_inclination, "fall_success_ema": self.fall_success_ema}
+                "fall_inclination": self.fall_inclination, "fall_success_ema": self.fall_success_ema,
+                "started": self.started, "num_envs": self.num_envs,
+                "episode": {k: np.array(getattr(self, k)) for k in self.EPISODE_STATE},
+                "physics": physics, "physics_spec": int(spec),
+                "joint_offset": self.joint_offset.copy(), "friction": self.friction.copy()}
 
     def load_state_dict(self, d: dict) -> None:
         self.sampler.load_state_dict(d["sampler"])
         self.rng.bit_generator.state = d["rng"]
         self.fall_inclination = float(d["fall_inclination"])
         self.fall_success_ema = float(d["fall_success_ema"])
+        if "episode" not in d:          # older state dicts: sampler and RNG only
+            return
+        if int(d["num_envs"]) != self.num_envs:
+            raise ValueError(f"env state has {d['num_envs']} envs, this env {self.num_envs}")
+        # startup randomization is drawn from the seed at construction: it must be the same
+        if not (np.array_equal(d["joint_offset"], self.joint_offset) and np.array_equal(d["friction"], self.friction)):
+            raise ValueError("env state was saved with another seed or randomization config")
+        for k in self.EPISODE_STATE:
+            getattr(self, k)[...] = d["episode"][k]
+        spec = mujoco.mjtState(int(d["physics_spec"]))
+        for i, (m, dat) in enumerate(zip(self.models, self.datas)):
+            c = int(self.box_clip[i])
+            if c >= 0:
+                info = self.library.clips[c]
+                set_boxes(m, self.layout, info.box_center, info.box_half_size, info.box_quat)
+            mujoco.mj_setState(m, dat, np.asarray(d["physics"][i], np.float64), spec)
+        self.started = bool(d["started"])
 
     def close(self) -> None:
         if self.pool is not None:

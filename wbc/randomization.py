@@ -5,7 +5,13 @@ MuJoCo has one sliding-friction coefficient per contact: we draw static and dyna
 the report's ranges, clamp dynamic <= static (as PhysX materials require) and use the dynamic one,
 on every collision geom of the robot and the terrain alike (MuJoCo takes the max / the priority
 geom's value, so equal values make the draw exact). Restitution e becomes the damping ratio of the
-contact spring, zeta = -ln e / sqrt(pi^2 + ln^2 e) (zeta = 1 for e = 0).
+contact spring, zeta = -ln e / sqrt(pi^2 + ln^2 e) (zeta = 1 for e = 0), floored at
+``cfg.contact_min_damping_ratio`` (0.7): MuJoCo's soft contact has no bounce threshold (PhysX ignores
+restitution below one), so an underdamped contact spring rings on every *resting* contact. With
+zeta = 0.22 (e = 0.5) a robot standing still with zero actions shows ankle accelerations of
+~600 rad/s^2 RMS (sum of squares ~1.7e6 vs ~40 at zeta = 1), and the report's ankle-acceleration
+penalty (-2.5e-6) alone then outweighs the tracking rewards; at zeta >= 0.7 the ringing is gone
+(sum of squares < 100).
 """
 
 from __future__ import annotations
@@ -33,7 +39,8 @@ def randomize_model(model: mujoco.MjModel, layout: SceneLayout, rng: np.random.G
     geoms = np.concatenate([layout.robot_collision_geoms, [layout.floor_geom], layout.box_geoms])
     model.geom_friction[geoms, 0] = dynamic
     model.geom_solref[geoms, 0] = 0.02
-    model.geom_solref[geoms, 1] = restitution_to_damping_ratio(rest)
+    zeta = max(restitution_to_damping_ratio(rest), float(getattr(cfg, "contact_min_damping_ratio", 0.0)))
+    model.geom_solref[geoms, 1] = zeta
     scales = {}
     for name in MASS_BODIES:
         b = model.body(name).id
@@ -48,7 +55,7 @@ def randomize_model(model: mujoco.MjModel, layout: SceneLayout, rng: np.random.G
     model.body_ipos[torso] += com
     offsets = rng.uniform(-cfg.joint_offset, cfg.joint_offset, 29)
     mujoco.mj_setConst(model, mujoco.MjData(model))  # keep derived quantities consistent
-    return {"friction": dynamic, "friction_static": static, "restitution": rest,
+    return {"friction": dynamic, "friction_static": static, "restitution": rest, "contact_damping_ratio": zeta,
             "mass_scale": scales, "torso_com": com, "joint_offset": offsets}
 
 

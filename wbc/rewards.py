@@ -48,8 +48,8 @@ class TrackState:
     joint_acc: np.ndarray         # (N, 29)
     soft_lower: np.ndarray        # (29,)
     soft_upper: np.ndarray        # (29,)
-    action: np.ndarray            # (N, 29)
-    prev_action: np.ndarray       # (N, 29)
+    action: np.ndarray            # (N, 29) PD-target offset a_t (rad): action_scale * normalized action
+    prev_action: np.ndarray       # (N, 29) the same at t - 1
     undesired_contacts: np.ndarray  # (N,) number of robot bodies other than feet/hands in contact
     root_ang_vel: np.ndarray      # (N, 3) root frame
 
@@ -125,6 +125,9 @@ def local_feet_position(s: TrackState, sigma: float) -> np.ndarray:
 # --- penalties (non-negative magnitudes; weights are negative) --------------------------------
 
 def action_rate(s: TrackState) -> np.ndarray:
+    """Sum of squared PD-target changes (rad^2). The report's policy outputs the PD target a_t and
+    its weight (-0.1) is for that unit; on the normalized action (target = default + scale * a,
+    scale 0.075-0.55) the same weight would be 1 / mean(scale^2) ~ 5.7x stronger."""
     d = s.action - s.prev_action
     return np.sum(d * d, -1)
 

@@ -242,20 +242,17 @@ def set_boxes(model: mujoco.MjModel, layout: SceneLayout, centers: np.ndarray,
 
 def lowest_collision_z(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.ndarray) -> float:
     """Lowest world z of the robot's collision proxies (spheres and capsules; boxes by corners)
-    after `mj_kinematics` — the analytic whole-body proxy used to place fallen robots."""
-    low = np.inf
-    for g in geoms:
-        t, size = model.geom_type[g], model.geom_size[g]
-        c = data.geom_xpos[g]
-        if t == mujoco.mjtGeom.mjGEOM_SPHERE:
-            z = c[2] - size[0]
-        elif t == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            axis_z = data.geom_xmat[g].reshape(3, 3)[2, 2]
-            z = c[2] - abs(axis_z) * size[1] - size[0]
-        elif t == mujoco.mjtGeom.mjGEOM_BOX:
-            r = data.geom_xmat[g].reshape(3, 3)
-            z = c[2] - np.abs(r[2]) @ size[:3]
-        else:
-            z = c[2] - model.geom_rbound[g]
-        low = min(low, z)
-    return float(low)
+    after `mj_kinematics` — the analytic whole-body proxy used to place fallen robots.
+    Vectorized over the geoms (other geom types use their bounding radius)."""
+    geoms = np.asarray(geoms)
+    t, size = model.geom_type[geoms], model.geom_size[geoms]
+    c_z = data.geom_xpos[geoms, 2]
+    r = data.geom_xmat[geoms].reshape(-1, 3, 3)
+    z = c_z - model.geom_rbound[geoms]
+    sphere = t == mujoco.mjtGeom.mjGEOM_SPHERE
+    capsule = t == mujoco.mjtGeom.mjGEOM_CAPSULE
+    box = t == mujoco.mjtGeom.mjGEOM_BOX
+    z = np.where(sphere, c_z - size[:, 0], z)
+    z = np.where(capsule, c_z - np.abs(r[:, 2, 2]) * size[:, 1] - size[:, 0], z)
+    z = np.where(box, c_z - np.einsum("gk,gk->g", np.abs(r[:, 2, :]), size), z)
+    return float(z.min())

@@ -112,14 +112,40 @@ def test_wbc_train_tiny_on_standing_clip(tmp_path):
 
 
 @needs_env
+def test_resume_is_exact_on_the_real_env(tmp_path):
+    """2 iterations + --resume to 4 equals 4 straight iterations bit for bit with TrackingEnv:
+    the env saves and restores its episodes (MuJoCo state, buffers, timers, RNG, sampler)."""
+    data = _standing_dataset(tmp_path / "stand.parquet", seconds=2.0)
+
+    def run(out, iterations, resume=False):
+        return train(data, out, preset_name="tiny", num_envs=4, iterations=iterations, resume=resume,
+                     seed=5, num_threads=1, save_every=1, quiet=True, log=lambda s: None)
+    straight = run(tmp_path / "straight", 4)
+    run(tmp_path / "split", 2)
+    resumed = run(tmp_path / "split", 4, resume=True)
+    assert resumed.iteration == straight.iteration == 4
+    for a, b in [(straight.model, resumed.model), (straight.critic, resumed.critic)]:
+        sa, sb = a.state_dict(), b.state_dict()
+        for k in sa:
+            assert torch.equal(sa[k], sb[k]), k
+    for k in ("prop", "ref", "ref_clean", "critic", "prev_action"):
+        np.testing.assert_array_equal(getattr(straight.obs, k), getattr(resumed.obs, k), err_msg=k)
+    rows = list(csv.DictReader(open(tmp_path / "split" / "log.csv")))
+    straight_rows = list(csv.DictReader(open(tmp_path / "straight" / "log.csv")))
+    for key in ("loss/value", "reward/mean_step", "episode/mean_length", "loss/behavior"):
+        assert [r[key] for r in rows] == [r[key] for r in straight_rows], key
+    sa, sb = straight.env.state_dict(), resumed.env.state_dict()
+    np.testing.assert_array_equal(sa["physics"], sb["physics"])
+
+
+@needs_env
 @pytest.mark.slow
 def test_learning_on_standing_clip(tmp_path):
     """Tiny preset, short standing clip: return and episode length rise clearly in a few CPU minutes."""
     data = _standing_dataset(tmp_path / "stand.parquet", seconds=10.0)
-    # std 0.3: at 1.0 the action-rate penalty of pure noise outweighs the tracking rewards
+    # defaults throughout (initial action std 1.0)
     trainer = train(data, tmp_path / "run", preset_name="tiny", num_envs=32, iterations=80, seed=0,
-                    num_threads=2, save_every=1000, quiet=True, log=lambda s: None,
-                    model_overrides={"init_noise_std": 0.3})
+                    num_threads=2, save_every=1000, quiet=True, log=lambda s: None)
     rows = list(csv.DictReader(open(tmp_path / "run" / "log.csv")))
 
     def mean(key, part):
