@@ -34,6 +34,8 @@ class ContactParams:
     upward_links / upward_cos: links that can only rest on a support from above (feet, legs, pelvis):
         their contacts count only where the support's normal is within acos(upward_cos) of up.
         Torso (lying, backrest) and hands (tables, walls) may touch supports facing any way.
+    carried_links: links whose impact is measured relative to the root: a hand that stops because
+        the whole body stopped (landing on a seat, a hop) was carried, it did not touch anything.
     chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
 
     smoothing_window: float = 0.14
@@ -50,6 +52,7 @@ class ContactParams:
     chunk: int = 512
     upward_links: tuple = ("foot", "shin", "thigh", "hip", "pelvis")
     upward_cos: float = 0.7
+    carried_links: tuple = ("hand", "forearm", "torso")
 
 
 @dataclass(frozen=True)
@@ -97,7 +100,8 @@ def kinematics(pos: np.ndarray, fps: float, params: ContactParams):
 
 def contact_onsets(vel: np.ndarray, acc: np.ndarray, nrm: np.ndarray, fps: float,
                    params: ContactParams) -> tuple[np.ndarray, np.ndarray]:
-    """(start allowed, tangential speed), both (T, K): still now, and an impact in the recent past."""
+    """(start allowed, tangential speed), both (T, K): still now, and an impact in the recent past.
+    `acc` is the acceleration the impact test reads (relative to the root for carried links)."""
     v_n = np.einsum("tki,tki->tk", vel, nrm)
     a_n = np.einsum("tki,tki->tk", acc, nrm)
     v_t = np.linalg.norm(vel - v_n[..., None] * nrm, axis=-1)
@@ -143,11 +147,15 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         return empty_contacts(replay.link_names)
     lowest = replay.samples_at(0)[:, 2].min()
     min_frames = int(np.ceil(params.min_duration * fps))
+    _, _, root_acc = kinematics(replay.root_pos[:, None, :], fps, params)
+    carried = np.array([any(n.endswith(k) for k in params.carried_links) for n in replay.link_names],
+                       bool)[replay.sample_link]
     rows = []
     for lo in range(0, S, params.chunk):
         index = np.arange(lo, min(S, lo + params.chunk))
         pos, nrm = replay.samples(index)
         smooth, vel, acc = kinematics(pos, fps, params)
+        acc = np.where(carried[index][None, :, None], acc - root_acc, acc)
         start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params)
         supporting = pos[0, :, 2] < lowest + params.initial_band
         start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)

@@ -19,19 +19,29 @@ from terrainforge.geometry import min_area_rectangle
 @dataclass(frozen=True)
 class FitParams:
     """up_cos: clusters whose mean support normal has z above this are horizontal supports.
+    level_band: a horizontal support's top is the median of its contacts within this height (m) of
+        its lowest level; parts resting on the surface touch it, parts above it only move with them
+        (seated, the G1's hips rest on the seat and its pelvis sphere hangs 4 cm above). Only contacts
+        whose normal is within acos(level_cos) of vertical count: on a capsule, tilted samples sit
+        above the line that touches.
     padding: margin (m) added around the points in the tangent plane (a contact patch is not a point).
     A cluster is split in two where one cut along a principal axis leaves two rectangles whose area
     is at most `split_ratio` of the whole and at least `min_empty_area` (m^2) smaller (two feet side
     by side on one tread leave too little empty space to be split).
     max_depth: deepest recursion; slab_thickness: depth (m) of non-horizontal boxes;
-    min_points: smallest part a split may leave."""
+    min_points: smallest part a split may leave.
+    seat_links: links that sit; a horizontal support touched only by one side's seat links is
+        dropped (a raised leg pausing in mid-air)."""
 
     up_cos: float = 0.8
+    level_band: float = 0.015
+    level_cos: float = 0.95
     padding: float = 0.02
     split_ratio: float = 0.7
     min_empty_area: float = 0.04
     max_depth: int = 4
     slab_thickness: float = 0.1
+    seat_links: tuple = ("pelvis", "hip", "thigh")
     min_points: int = 6
 
 
@@ -62,6 +72,13 @@ def tangent_frame(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return np.stack([x, np.cross(normal, x), normal], axis=1)
 
 
+def lowest_level(z: np.ndarray, band: float) -> float:
+    """Median height of the lowest populated level: the contacts within `band` above the 10th
+    percentile (robust to a few stray low points)."""
+    floor = float(np.percentile(z, 10))
+    return float(np.median(z[z <= floor + band]))
+
+
 def best_cut(uv: np.ndarray, min_points: int) -> tuple[int, float, float]:
     """(axis, cut value, summed area of the two parts' rectangles) of the best axis-aligned cut."""
     best = (0, 0.0, np.inf)
@@ -85,37 +102,48 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
     support /= np.linalg.norm(support)
     horizontal = support[2] > params.up_cos
     if horizontal:
+        flat = -contacts.normal[members, 2] > params.level_cos
+        top = lowest_level(points[flat, 2] if flat.sum() >= 3 else points[:, 2], params.level_band)
         _, _, angle = min_area_rectangle(points[:, :2])
         angle = (angle + np.pi / 2) % np.pi - np.pi / 2   # a box's yaw is defined modulo pi
         c, s = np.cos(angle), np.sin(angle)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     else:
         rotation = tangent_frame(points, support)
-    local = (points - points.mean(axis=0)) @ rotation
+    origin = points.mean(axis=0)
+    local = (points - origin) @ rotation
     lo, hi = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
     if depth < params.max_depth and len(members) >= 2 * params.min_points:
         whole = float(np.prod(hi - lo))
         axis, cut, parts = best_cut(local[:, :2], params.min_points)
         if parts <= params.split_ratio * whole and whole - parts >= params.min_empty_area:
-            left, right = members[local[:, axis] <= cut], members[local[:, axis] > cut]
-            return (fit_cluster(contacts, left, floor_z, params, depth + 1) +
-                    fit_cluster(contacts, right, floor_z, params, depth + 1))
+            side = local[:, axis] <= cut
+            return (fit_cluster(contacts, members[side], floor_z, params, depth + 1) +
+                    fit_cluster(contacts, members[~side], floor_z, params, depth + 1))
     lo, hi = lo - params.padding, hi + params.padding
-    face = float(np.median(local[:, 2]))
     if horizontal:
-        top = float(np.median(points[:, 2]))
         bottom = min(floor_z, top - 0.01)
-        mid = points.mean(axis=0) @ rotation
-        centre_local = np.array([mid[0] + (lo[0] + hi[0]) / 2, mid[1] + (lo[1] + hi[1]) / 2, 0.0])
-        center = rotation @ centre_local
+        centre_local = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, 0.0])
+        center = origin + rotation @ centre_local
         center[2] = (top + bottom) / 2
         half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, (top - bottom) / 2])
     else:
         thickness = params.slab_thickness
+        face = float(np.median(local[:, 2]))
         centre_local = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, face - thickness / 2])
-        center = points.mean(axis=0) + rotation @ centre_local
+        center = origin + rotation @ centre_local
         half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, thickness / 2])
     return [BoxFit(center=center, half_size=half, rotation=rotation, members=members, horizontal=bool(horizontal))]
+
+
+def one_sided_seat(fit: BoxFit, contacts: Contacts, params: FitParams) -> bool:
+    """A horizontal support touched only by one hip or thigh: a raised leg that paused, not a
+    seat (sitting puts the pelvis or both sides down)."""
+    names = {contacts.link_names[k] for k in contacts.link[fit.members]}
+    if not fit.horizontal or not all(n.endswith(params.seat_links) for n in names):
+        return False
+    sides = {n.split("_")[0] for n in names if n.startswith(("left_", "right_"))}
+    return not any(n.endswith("pelvis") for n in names) and len(sides) < 2
 
 
 def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,
@@ -124,7 +152,7 @@ def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,
     for label in range(labels.max() + 1 if len(labels) else 0):
         members = np.flatnonzero(labels == label)
         boxes.extend(fit_cluster(contacts, members, floor_z, params))
-    return boxes
+    return [b for b in boxes if not one_sided_seat(b, contacts, params)]
 
 
 def footprints_overlap(a: BoxFit, b: BoxFit, height_tolerance: float) -> bool:

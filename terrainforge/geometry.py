@@ -103,3 +103,20 @@ def polygon_iou(a: np.ndarray, b: np.ndarray) -> float:
     pa, pb = Polygon(a), Polygon(b)
     union = pa.union(pb).area
     return float(pa.intersection(pb).area / union) if union > 0 else 0.0
+
+
+def boxes_overlap(center_a, rot_a, half_a, center_b, rot_b, half_b, tolerance: float = 1e-3) -> bool:
+    """Whether two oriented boxes overlap by more than `tolerance` (separating-axis test)."""
+    axes = [rot_a[:, i] for i in range(3)] + [rot_b[:, i] for i in range(3)]
+    axes += [np.cross(rot_a[:, i], rot_b[:, j]) for i in range(3) for j in range(3)]
+    delta = np.asarray(center_b) - np.asarray(center_a)
+    for axis in axes:
+        norm = np.linalg.norm(axis)
+        if norm < 1e-9:
+            continue
+        axis = axis / norm
+        reach_a = np.sum(np.abs(rot_a.T @ axis) * half_a)
+        reach_b = np.sum(np.abs(rot_b.T @ axis) * half_b)
+        if abs(delta @ axis) >= reach_a + reach_b - tolerance:
+            return False
+    return True

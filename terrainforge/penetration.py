@@ -1,8 +1,9 @@
 """Stage 5, penetration: discard contact candidates that the motion itself contradicts.
 
 Two tests, both against the robot's collision proxies at every replay frame:
-- the contact point may not lie inside the robot (deeper than `margin`), except in the link that
-  made the contact, during that contact;
+- the contact point may not lie inside the robot (deeper than `margin`) at any frame outside its
+  own contact (during it the point is the robot's surface; neighbouring proxies such as a seated
+  G1's hip and thigh capsules overlap there, which says nothing about the terrain);
 - the solid it implies may not be entered: probe points just beyond the contact surface (along
   the robot's outward normal, where the support's material would be) may never lie inside the
   robot. A shin that pauses mid-stride and then swings forward through the space in front of it,
@@ -32,7 +33,7 @@ class PenetrationParams:
     column_step: upward-facing supports also probe their column down to the floor, every this (m);
         a raised support under a foot must be solid to the ground, unlike a hand on a table top,
         so columns are probed only up to column_depth (m) below the contact.
-    span_padding: seconds around a contact during which its own link is ignored."""
+    span_padding: seconds around a contact during which the robot is not tested against its point."""
 
     margin: float = 0.01
     probe_depths: tuple = (0.02, 0.05, 0.1, 0.15)
@@ -83,10 +84,9 @@ def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, p
     """Whether each contact point is inside the robot at some frame, outside its own contact."""
     pi, ci = volume.pairs(contacts.position)
     depth = volume.signed_distance(pi, ci, contacts.position)
-    own = (volume.link[ci] == contacts.link[pi]) & \
-          (volume.frame[ci] >= contacts.first_frame[pi] - padding) & \
-          (volume.frame[ci] <= contacts.last_frame[pi] + padding)
-    bad = (depth < -margin) & ~own
+    during = (volume.frame[ci] >= contacts.first_frame[pi] - padding) & \
+             (volume.frame[ci] <= contacts.last_frame[pi] + padding)
+    bad = (depth < -margin) & ~during
     return np.bincount(pi[bad], minlength=len(contacts)) > 0
 
 

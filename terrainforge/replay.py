@@ -35,21 +35,23 @@ EXTRA_VOLUMES: dict[str, tuple[tuple[tuple[float, float, float], tuple[float, fl
     "left_ankle_roll_link": (((-0.04, 0.0, -0.011), (0.11, 0.0, -0.011), 0.021),),
     "right_ankle_roll_link": (((-0.04, 0.0, -0.011), (0.11, 0.0, -0.011), 0.021),),
 }
-FOOT_LINKS = ("left_foot", "right_foot")
 
 
 @dataclass(frozen=True)
 class ReplayParams:
     """spacing: mean distance between surface samples (m) on most links.
-    foot_spacing: the same on the feet, whose contacts matter most.
+    fine_spacing: the same on `fine_links`, whose contacts with supports are lines or small patches
+        on the capsule proxies (soles on treads; hips and thighs on a seat).
     seed: seed of the sample placement (fixed so that runs are reproducible).
     capped_links: links whose capsule end caps are sampled; elsewhere a cap is where one proxy of a
         limb joins the next (inside the real limb), so only the cylinder side is sampled."""
 
     spacing: float = 0.03
-    foot_spacing: float = 0.012
+    fine_spacing: float = 0.012
+    fine_links: tuple = ("left_foot", "right_foot", "pelvis", "left_hip", "right_hip",
+                         "left_thigh", "right_thigh")
     seed: int = 0
-    capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand")
+    capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand", "left_hip", "right_hip")
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,7 @@ class Replay:
     sample_link: np.ndarray             # (S,) index into link_names
     sample_local: np.ndarray            # (S, 3) position in the geom frame
     normal_local: np.ndarray            # (S, 3) outward normal in the geom frame
+    root_pos: np.ndarray                # (T, 3) the floating base's position
     geom_pos: np.ndarray                # (T, G, 3) collision geoms only
     geom_rot: np.ndarray                # (T, G, 3, 3)
 
@@ -116,6 +119,8 @@ def sample_surfaces(model: mujoco.MjModel, params: ReplayParams):
     """Samples on the contact-relevant collision geoms, dropping those inside a sibling geom."""
     rng = np.random.default_rng(params.seed)
     geoms = collision_geoms(model)
+    rest = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, rest)
     link_names: list[str] = []
     out_geom, out_link, out_pos, out_nrm = [], [], [], []
     for gi, g in enumerate(geoms):
@@ -126,17 +131,18 @@ def sample_surfaces(model: mujoco.MjModel, params: ReplayParams):
             continue
         radius = float(model.geom_size[g, 0])
         half = float(model.geom_size[g, 1]) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0
-        spacing = params.foot_spacing if link in FOOT_LINKS else params.spacing
+        spacing = params.fine_spacing if link in params.fine_links else params.spacing
         caps = link in params.capped_links or half == 0
         area = 4 * np.pi * radius * half + (4 * np.pi * radius ** 2 if caps else 0.0)
         count = max(8, int(np.ceil(area / spacing ** 2)))
         pts, nrm = capsule_surface_samples(radius, half, count, rng, caps)
-        # Drop samples that lie inside another proxy of the same body (overlapping foot capsules).
+        # Drop samples inside a proxy of the same or a neighbouring body (overlapping foot capsules;
+        # a hip capsule's end inside the thigh's): there is no surface there to touch anything.
+        world = rest.geom_xpos[g] + pts @ rest.geom_xmat[g].reshape(3, 3).T
         keep = np.ones(count, bool)
         for h in geoms:
-            if h == g or model.geom_bodyid[h] != model.geom_bodyid[g]:
-                continue
-            keep &= _outside_sibling(model, g, h, pts)
+            if h != g and _neighbours(model, model.geom_bodyid[g], model.geom_bodyid[h]):
+                keep &= _outside(model, rest, h, world)
         if link not in link_names:
             link_names.append(link)
         out_geom.append(np.full(keep.sum(), gi))
@@ -147,21 +153,17 @@ def sample_surfaces(model: mujoco.MjModel, params: ReplayParams):
             np.concatenate(out_pos), np.concatenate(out_nrm))
 
 
-def _outside_sibling(model, g, h, points_in_g) -> np.ndarray:
-    rot_g = _geom_local_rot(model, g)
-    rot_h = _geom_local_rot(model, h)
-    world = model.geom_pos[g] + points_in_g @ rot_g.T      # body frame
-    local = (world - model.geom_pos[h]) @ rot_h            # h's frame
+def _neighbours(model, a: int, b: int) -> bool:
+    return a == b or model.body_parentid[a] == b or model.body_parentid[b] == a
+
+
+def _outside(model, data, h, world: np.ndarray) -> np.ndarray:
+    """Whether each world point lies outside proxy h (at the pose in `data`)."""
+    local = (world - data.geom_xpos[h]) @ data.geom_xmat[h].reshape(3, 3)
     half = model.geom_size[h, 1] if model.geom_type[h] == mujoco.mjtGeom.mjGEOM_CAPSULE else 0.0
     axial = np.clip(local[:, 2], -half, half)
     dist = np.linalg.norm(local - np.stack([0 * axial, 0 * axial, axial], 1), axis=1)
     return dist >= model.geom_size[h, 0] - 1e-6
-
-
-def _geom_local_rot(model, g) -> np.ndarray:
-    mat = np.zeros(9)
-    mujoco.mju_quat2Mat(mat, model.geom_quat[g])
-    return mat.reshape(3, 3)
 
 
 def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayParams()) -> Replay:
@@ -202,4 +204,5 @@ def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayP
         seg_b=np.concatenate([pos + axis, extra_b], axis=1),
         radius=np.concatenate([model.geom_size[geoms, 0], [e[2][2] for e in extra]]),
         link_names=link_names, sample_geom=s_geom, sample_link=s_link,
-        sample_local=s_pos, normal_local=s_nrm, geom_pos=pos, geom_rot=rot)
+        sample_local=s_pos, normal_local=s_nrm, root_pos=motion.qpos[:, :3].copy(),
+        geom_pos=pos, geom_rot=rot)

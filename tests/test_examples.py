@@ -18,8 +18,7 @@ from terrainforge.synth.terrain import Terrain
 from test_annotate import max_penetration
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "motions"
-# sit_on_seat is not here: the seat is not yet recovered (see docs/pipeline.md, known limits).
-CASES = [("step_up_box", "box"), ("climb_stairs", "stairs")]
+CASES = [("step_up_box", "box"), ("climb_stairs", "stairs"), ("sit_on_seat", "chair")]
 
 
 def top_face(center, half, quat) -> np.ndarray:
