@@ -374,7 +374,7 @@ def _arms_down_posture() -> np.ndarray:
     q = _ik().nominal.copy()
     for side, sign in (("left", 1.0), ("right", -1.0)):
         q[7 + G1_JOINT_NAMES.index(f"{side}_shoulder_pitch_joint")] = 0.1
-        q[7 + G1_JOINT_NAMES.index(f"{side}_shoulder_roll_joint")] = 0.15 * sign
+        q[7 + G1_JOINT_NAMES.index(f"{side}_shoulder_roll_joint")] = 0.1 * sign
         q[7 + G1_JOINT_NAMES.index(f"{side}_elbow_joint")] = 1.3
     return q
 
@@ -655,3 +655,165 @@ def _adjacent_scene(p: AdjacentParams, rng) -> Scene:
 
 
 _register(Family("adjacent_heights", "box", AdjacentParams, _adjacent_scene, AdjacentParams.__doc__))
+
+
+# ============================================================================ tables (hands on a top)
+def _table(x0, x1, y0, y1, top, thickness, leg=0.04, inset=0.03) -> list[Box]:
+    """A table: slab (top `top`, `thickness` thick, not reaching the floor) and four legs."""
+    slab = Box.from_extent([x0, y0, top - thickness], [x1, y1, top], category="other")
+    legs = []
+    for x in (x0 + inset, x1 - inset - leg):
+        for y in (y0 + inset, y1 - inset - leg):
+            legs.append(Box.from_extent([x, y, 0.0], [x + leg, y + leg, top - thickness], category="other"))
+    return [slab] + legs
+
+
+def _press_script(terrain: Terrain, walk_x: float, feet: list, pelvis_rpy_z: tuple, presses: list,
+                  hold: float, rng, plan_terrain: Terrain, posture=None) -> tuple[np.ndarray, list]:
+    """Walk until both soles stand at x = `walk_x`, step to the sole points `feet` [(side, xyz),
+    ...] (in order), move the pelvis to
+    (`pelvis_rpy_z` = (dx, pitch, dz): offset behind the feet's midpoint, pitch, height drop),
+    press the palms [(k, point, pre), ...] onto box 0 of `terrain`, hold `hold` s, stand up."""
+    w = _jit(rng, STANCE_HALF_WIDTH, 0.05)
+    tl = Timeline(plan_terrain, [0.0, w, 0.0], [0.0, -w, 0.0])
+    sw, sh = _jit(rng, 0.7), _jit(rng, 0.42)
+    tl.hold(_jit(rng, 0.6))
+    _walk(tl, walk_x, w, sh, sw)
+    for side, xyz in feet:
+        xyz = np.array(xyz, float)
+        xyz[1] = np.sign(xyz[1]) * max(abs(xyz[1]), w) if abs(xyz[1]) > 0.05 else xyz[1]
+        tl.step(side, xyz, shift_duration=sh, swing_duration=sw)
+    tl.shift("both", sh)
+    mid = tl.keys[-1].xy.copy()
+    dx, pitch, dz = pelvis_rpy_z
+    t_lean = tl.t
+    tl.pelvis_to([mid[0] - dx, mid[1], tl.h - dz], [0.0, pitch, 0.0], _jit(rng, 1.0))
+    tl.hold(1.8 + hold)
+    tl.pelvis_to([mid[0], mid[1], tl.h], [0.0, tl.lean, 0.0], _jit(rng, 1.0))
+    tl.hold(_jit(rng, 1.0))
+    plan = tl.build()
+    ik = _hand_ik()
+    posture = _arms_down_posture() if posture is None else posture
+    hands = Hands(plan, posture, ik)
+    for k, point, pre in presses:
+        hands.press(k, point, pre, t_lean + 0.3, 0.9, 0.8, hold, 0.5, 1.0, support=0)
+    targets = hands.build()
+    held = np.flatnonzero(hands.hold[presses[0][0]])
+    for j, (k, _, _) in enumerate(presses):
+        dz_ = _settle_palm(ik, targets[int(held[len(held) // 2])], terrain, k, 0, posture)
+        hands.events[j]["point"] = hands.events[j]["point"] + [0, 0, dz_]
+        hands.events[j]["pre"] = hands.events[j]["pre"] + [0, 0, dz_]
+    targets = hands.build()
+    qpos = _solve(targets, plan.stance, ik, posture, palm_hold=hands.hold)
+    return qpos, plan.contacts + hands.contacts
+
+
+@dataclass(frozen=True)
+class TablePushParams:
+    """A table (slab on four legs; the legs are never touched) beside the robot's path: it walks
+    two steps until it stands beside the table, pushes down on the top with its near (left) hand,
+    holds, lets go and stands. Top 0.7-0.9 m."""
+
+    height: float = 0.8
+    thickness: float = 0.04
+    depth: float = 0.8          # along the walking direction
+    width: float = 0.6
+    edge: float = 0.32          # robot centre line to the table's near edge
+    stop: float = 0.45          # where the robot stops (sole points' x)
+    hand_in: float = 0.12       # palm inside the near edge
+    hold: float = 1.5
+
+    @classmethod
+    def sample(cls, rng) -> "TablePushParams":
+        return cls(height=_u(rng, 0.7, 0.9), thickness=_u(rng, 0.03, 0.05), depth=_u(rng, 0.6, 1.0),
+                   width=_u(rng, 0.5, 0.8), edge=_u(rng, 0.3, 0.36), stop=_u(rng, 0.35, 0.55),
+                   hand_in=_u(rng, 0.08, 0.15), hold=_u(rng, 1.0, 2.0))
+
+
+def _table_push_scene(p: TablePushParams, rng) -> Scene:
+    boxes = _table(p.stop - p.depth / 2, p.stop + p.depth / 2, p.edge, p.edge + p.width, p.height, p.thickness)
+    terrain = Terrain(tuple(boxes))
+    x = p.stop
+    point = [x + 0.05, p.edge + p.hand_in, p.height]
+    pre = [x + 0.05, p.edge - 0.07, p.height + 0.1]
+    drop = float(np.clip((0.85 - p.height) * 0.4, 0.0, 0.06))
+    qpos, contacts = _press_script(terrain, x, [],
+                                   (0.02, 0.1, drop), [(0, point, pre)], p.hold, rng, Terrain(()))
+    return Scene(qpos, boxes, ["table_top"] + ["table_leg"] * 4, [0], contacts, "other")
+
+
+_register(Family("table_push", "other", TablePushParams, _table_push_scene, TablePushParams.__doc__))
+
+
+@dataclass(frozen=True)
+class UnderTableParams:
+    """A table ahead (slab `thickness` thick on four legs, top 0.8-1.0 m): the robot walks up in
+    a staggered stance, its left foot forward *under* the slab (toes `overhang` past the slab's
+    front edge, the swing passing beneath it) and its right foot behind, upper body behind the
+    edge; both palms press down on the top, hold, let go, stand. The free space under the slab
+    holds the robot's left foot and shin: a height field that fills the slab down to the floor
+    makes the robot penetrate it."""
+
+    height: float = 0.9
+    thickness: float = 0.05
+    depth: float = 0.8
+    width: float = 1.0
+    edge: float = 0.75          # start to the slab's front edge
+    overhang: float = 0.15      # left toe past the front edge (under the slab)
+    hand_in: float = 0.15
+    spread: float = 0.2
+    hold: float = 1.5
+
+    @classmethod
+    def sample(cls, rng) -> "UnderTableParams":
+        return cls(height=_u(rng, 0.8, 1.0), thickness=_u(rng, 0.04, 0.07), depth=_u(rng, 0.6, 0.9),
+                   width=_u(rng, 0.8, 1.2), edge=_u(rng, 0.65, 0.85), overhang=_u(rng, 0.1, 0.2),
+                   hand_in=_u(rng, 0.1, 0.18), spread=_u(rng, 0.17, 0.23), hold=_u(rng, 1.0, 2.0))
+
+
+def _under_table_scene(p: UnderTableParams, rng) -> Scene:
+    e = p.edge
+    boxes = _table(e, e + p.depth, -p.width / 2, p.width / 2, p.height, p.thickness)
+    terrain = Terrain(tuple(boxes))
+    x_left = e + p.overhang - FOOT_HALF_LENGTH - 0.035
+    x_right = x_left - 0.3
+    presses = [(k, [e + p.hand_in, y, p.height], [e - 0.07, y, p.height + 0.12])
+               for k, y in ((0, p.spread), (1, -p.spread))]
+    qpos, contacts = _press_script(terrain, x_right, [("left", [x_left, 0.11, 0.0])],
+                                   (-0.0, 0.12, 0.0), presses, p.hold, rng, Terrain(()),
+                                   _posture_with(_arms_down_posture(), left_shoulder_roll_joint=0.35,
+                                                 right_shoulder_roll_joint=-0.35))
+    return Scene(qpos, boxes, ["table_top"] + ["table_leg"] * 4, [0], contacts, "other",
+                 {"under": {"box": 0, "links": ["left_foot", "left_shin"]}})
+
+
+_register(Family("under_table", "other", UnderTableParams, _under_table_scene, UnderTableParams.__doc__))
+
+
+# ============================================================================ seat
+@dataclass(frozen=True)
+class SeatParams:
+    """`sit_on_seat` on a randomized seat (no backrest yet): seat top 0.35-0.46 m (the script's
+    lowering path meets higher seats with the hips: see docs/synth.md), sit 1.5-3 s, stand up."""
+
+    height: float = 0.42
+    depth: float = 0.45
+    width: float = 0.45
+    gap: float = 0.16
+    seated: float = 2.0
+
+    @classmethod
+    def sample(cls, rng) -> "SeatParams":
+        return cls(height=_u(rng, 0.35, 0.46), depth=_u(rng, 0.4, 0.55), width=_u(rng, 0.4, 0.6),
+                   gap=_u(rng, 0.14, 0.2), seated=_u(rng, 1.5, 3.0))
+
+
+def _seat_scene(p: SeatParams, rng) -> Scene:
+    from terrainforge.synth.motions import SitOnSeatParams, sit_on_seat
+    sp = SitOnSeatParams(height=p.height, depth=p.depth, width=p.width, gap=p.gap, seated=p.seated)
+    qpos, terrain = sit_on_seat(sp, rng)
+    return Scene(qpos, list(terrain.boxes), ["seat"], [0], terrain.meta["contacts"], "chair",
+                 {"seated_frames": terrain.meta["seated_frames"], "backrest": False})
+
+
+_register(Family("seat", "chair", SeatParams, _seat_scene, SeatParams.__doc__))
