@@ -49,7 +49,6 @@ class ContactParams:
     slide_speed: float = 0.15
     min_duration: float = 0.15
     initial_band: float = 0.02
-    chunk: int = 512
     upward_links: tuple = ("foot", "shin", "thigh", "hip", "pelvis")
     upward_cos: float = 0.7
     carried_links: tuple = ("hand", "forearm", "torso")
@@ -115,59 +114,88 @@ def contact_onsets(vel: np.ndarray, acc: np.ndarray, nrm: np.ndarray, fps: float
 
 
 def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
-                      params: ContactParams) -> list[tuple[int, int, int]]:
-    """Contact spans (sample column, first frame, last frame) from per-frame start and end tests."""
+                      params: ContactParams, block: int = 128) -> list[tuple[int, int, int]]:
+    """Contact spans (sample column, first frame, last frame) from per-frame start and end tests.
+
+    Per column: a contact starts at the first allowed frame, anchors there, and ends at the first
+    later frame that drifts or slides too far (searched a block of frames at a time); the next one
+    may start at that very frame."""
     T, K = start_ok.shape
-    active = np.zeros(K, bool)
-    began = np.zeros(K, int)
-    anchor = np.zeros((K, 3))
-    spans: list[tuple[int, int, int]] = []
     max_d2 = params.max_displacement ** 2
-    for t in range(T):
-        if active.any():
-            drift = np.sum((smooth[t] - anchor) ** 2, axis=1)
-            ending = active & ((drift > max_d2) | (v_t[t] > params.slide_speed))
-            for k in np.flatnonzero(ending):
-                spans.append((k, began[k], t - 1))
-            active &= ~ending
-        starting = ~active & start_ok[t]
-        if starting.any():
-            active |= starting
-            began[starting] = t
-            anchor[starting] = smooth[t, starting]
-    for k in np.flatnonzero(active):
-        spans.append((k, began[k], T - 1))
+    spans: list[tuple[int, int, int]] = []
+    for k in np.flatnonzero(start_ok.any(axis=0)):
+        starts = np.flatnonzero(start_ok[:, k])
+        t = int(starts[0])
+        while True:
+            anchor = smooth[t, k]
+            end, lo = T, t + 1
+            while lo < T:
+                hi = min(T, lo + block)
+                drift = np.sum((smooth[lo:hi, k] - anchor) ** 2, axis=1)
+                over = (drift > max_d2) | (v_t[lo:hi, k] > params.slide_speed)
+                if over.any():
+                    end = lo + int(np.argmax(over))
+                    break
+                lo = hi
+            spans.append((int(k), t, end - 1))
+            later = starts[np.searchsorted(starts, end):]
+            if end >= T or len(later) == 0:
+                break
+            t = int(later[0])
     return spans
 
 
+def geom_kinematics(replay: Replay, params: ContactParams):
+    """Savitzky-Golay smoothed pose, and its first and second derivatives, of every proxy that
+    carries samples: (T, G, 12) arrays of position and flattened rotation. The filter is linear
+    and a sample is an affine function of its proxy's pose, so filtering the G poses gives every
+    sample's smoothed position, velocity and acceleration without filtering S trajectories."""
+    T, G = replay.geom_pos.shape[:2]
+    pose = np.concatenate([replay.geom_pos, replay.geom_rot.reshape(T, G, 9)], axis=2)
+    return kinematics(pose, replay.fps, params)
+
+
+def _at(pose: np.ndarray, local: np.ndarray, translate: bool) -> np.ndarray:
+    """(T, n, 3) world vectors of local points (translate) or directions under a (T, 12) pose."""
+    rot = pose[:, 3:].reshape(-1, 3, 3).astype(np.float32)
+    out = np.matmul(rot, local.T.astype(np.float32)).transpose(0, 2, 1)
+    return out + pose[:, None, :3].astype(np.float32) if translate else out
+
+
 def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> Contacts:
-    """The contact point cloud of a replayed clip."""
-    T, S, fps = replay.num_frames, replay.num_samples, replay.fps
+    """The contact point cloud of a replayed clip, one proxy's samples at a time."""
+    T, fps = replay.num_frames, replay.fps
     if T < 3:
         return empty_contacts(replay.link_names)
     lowest = replay.samples_at(0)[:, 2].min()
     min_frames = int(np.ceil(params.min_duration * fps))
     _, _, root_acc = kinematics(replay.root_pos[:, None, :], fps, params)
-    carried = np.array([any(n.endswith(k) for k in params.carried_links) for n in replay.link_names],
-                       bool)[replay.sample_link]
+    carried_link = np.array([any(n.endswith(k) for k in params.carried_links) for n in replay.link_names], bool)
+    smooth_pose, vel_pose, acc_pose = geom_kinematics(replay, params)
+    raw_pose = np.concatenate([replay.geom_pos, replay.geom_rot.reshape(T, -1, 9)], axis=2)
     rows = []
-    for lo in range(0, S, params.chunk):
-        index = np.arange(lo, min(S, lo + params.chunk))
-        pos, nrm = replay.samples(index)
-        smooth, vel, acc = kinematics(pos, fps, params)
-        acc = np.where(carried[index][None, :, None], acc - root_acc, acc)
+    for g in np.unique(replay.sample_geom):
+        index = np.flatnonzero(replay.sample_geom == g)
+        local, local_n = replay.sample_local[index], replay.normal_local[index]
+        smooth = _at(smooth_pose[:, g], local, True)
+        vel = _at(vel_pose[:, g], local, True)
+        acc = _at(acc_pose[:, g], local, True)
+        nrm = _at(raw_pose[:, g], local_n, False)
+        if carried_link[replay.sample_link[index[0]]]:
+            acc = acc - root_acc.astype(np.float32)
         start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params)
-        supporting = pos[0, :, 2] < lowest + params.initial_band
+        first = _at(raw_pose[:1, g], local, True)[0]
+        supporting = first[:, 2] < lowest + params.initial_band
         start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)
         for k, a, b in run_state_machine(smooth, start_ok, v_t, params):
             if b - a + 1 < min_frames:
                 continue
-            n = nrm[a:b + 1, k].mean(axis=0)
-            rows.append((smooth[a:b + 1, k].mean(axis=0), n / max(np.linalg.norm(n), 1e-9),
+            n = nrm[a:b + 1, k].mean(axis=0, dtype=np.float64)
+            rows.append((smooth[a:b + 1, k].mean(axis=0, dtype=np.float64), n / max(np.linalg.norm(n), 1e-9),
                          replay.sample_link[index[k]], index[k], a, b))
     if not rows:
         return empty_contacts(replay.link_names)
-    rows.sort(key=lambda r: (r[3], r[4]))  # by sample, then start: independent of chunking
+    rows.sort(key=lambda r: (r[3], r[4]))  # by sample, then start
     return Contacts(
         position=np.array([r[0] for r in rows]), normal=np.array([r[1] for r in rows]),
         link=np.array([r[2] for r in rows], int), sample=np.array([r[3] for r in rows], int),
