@@ -35,9 +35,10 @@ def inspect(data: str = typer.Argument(..., help="Dataset file or folder."),
 @terrainforge_app.command()
 def export(data: str = typer.Argument(..., help="Dataset file or folder."),
            clip: str = typer.Option(..., "--clip", help="Clip id (or a unique prefix, or its source path)."),
-           out: str = typer.Option(..., "--out", "-o", help="scene.xml (MuJoCo) or a mesh (.obj/.stl/.ply/.glb)."),
+           out: str = typer.Option(..., "--out", "-o",
+                                   help="scene.xml (MuJoCo), a mesh (.obj/.stl/.ply/.glb) or a picture (.png)."),
            robot: str = typer.Option(None, "--robot", help="G1 MJCF for the scene.")):
-    """Write one clip's terrain as a MuJoCo scene (robot + floor + boxes) or a mesh file."""
+    """Write one clip's terrain as a MuJoCo scene (robot + floor + boxes), a mesh, or a picture."""
     from terrainforge import commands
     raise typer.Exit(commands.export(data, clip, out, robot))
 

@@ -132,8 +132,12 @@ def export(data: str, clip: str, out: str, robot: str | None = None) -> int:
             path = export_scene(record, resolve_robot_path(robot), out)
         elif suffix in (".obj", ".stl", ".ply", ".glb", ".gltf", ".off"):
             path = export_mesh(record, out)
+        elif suffix == ".png":
+            from terrainforge.plot import plot_clip
+            path = plot_clip(record, load_robot(robot), out)
         else:
-            raise UsageError(f"--out {out}: use .xml for a MuJoCo scene or .obj/.stl/.ply/.glb for a mesh")
+            raise UsageError(f"--out {out}: use .xml for a MuJoCo scene, .obj/.stl/.ply/.glb for a mesh, "
+                             ".png for a top and side view")
     except (DatasetError, UsageError, RobotModelError) as error:
         Console(stderr=True).print(f"[red]error:[/red] {error}")
         return EXIT_USAGE

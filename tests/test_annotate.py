@@ -144,6 +144,11 @@ def test_export_scene_and_mesh_and_no_primitive_intersects_the_robot(tmp_path):
     corners = np.vstack([box_corners(p.center, p.half_size, quat_to_matrix(p.quat)) for p in record.primitives])
     assert np.allclose(loaded.bounds, [corners.min(axis=0), corners.max(axis=0)], atol=1e-3)
     assert max_penetration(scene, record.qpos, stride=2) < 0.01
+    picture = tmp_path / "view.png"
+    assert runner.invoke(terrainforge_app, ["export", str(out), "--clip", "hop", "--out", str(picture)]).exit_code == 0
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    bad = runner.invoke(terrainforge_app, ["export", str(out), "--clip", "hop", "--out", str(tmp_path / "x.doc")])
+    assert bad.exit_code == 2 and ".png" in bad.output
 
 
 def test_inspect_lists_clips(tmp_path):
