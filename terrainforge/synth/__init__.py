@@ -5,6 +5,7 @@
 `plan`     a timeline of foot / pelvis targets (steps, weight shifts, holds).
 `motions`  the scripted families (`step_up_box`, `climb_stairs`, `sit_on_seat`).
 `check`    robot-terrain penetration, sole-on-support and joint-limit checks.
+`families` randomized, seeded benchmark families: `FAMILIES[name].generate(seed)`.
 """
 
 from terrainforge.synth.terrain import Box, Terrain
