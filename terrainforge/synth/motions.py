@@ -18,7 +18,8 @@ import numpy as np
 
 from terrainforge.synth.ik import G1IK, IKTarget, quat_from_rpy
 from terrainforge.synth.plan import FOOT_HALF_LENGTH, FOOT_HALF_WIDTH, FPS, Plan, Timeline
-from terrainforge.synth.terrain import Box, Terrain, _quat_mul, quat_to_mat, yaw_quat
+from terrainforge.geometry import quat_to_matrix, yaw_quat
+from terrainforge.synth.terrain import Box, Terrain, _quat_mul
 
 STANCE_HALF_WIDTH = 0.11
 EDGE_GAP = 0.03      # toe / heel to box edge when standing next to or at an edge
@@ -332,7 +333,7 @@ def sit_on_seat(params: SitOnSeatParams | None = None, rng=None) -> tuple[np.nda
 def transform_clip(qpos: np.ndarray, terrain: Terrain, yaw: float = 0.0, offset=(0.0, 0.0, 0.0)):
     """Rotate a clip and its terrain by `yaw` about world z, then shift by `offset`."""
     q = np.array(qpos, dtype=float, copy=True)
-    rot = quat_to_mat(yaw_quat(yaw))
+    rot = quat_to_matrix(yaw_quat(yaw))
     qy = yaw_quat(yaw)
     q[:, :3] = q[:, :3] @ rot.T + np.asarray(offset, float)
     q[:, 3:7] = np.array([_quat_mul(qy, r) for r in q[:, 3:7]])

@@ -12,21 +12,10 @@ from typing import Any
 
 import numpy as np
 
+from terrainforge.geometry import quat_to_matrix, yaw_quat
+
 CATEGORIES = ("stairs", "chair", "box", "other")
 FORMAT = "terrainforge.synth.terrain/1"
-
-
-def quat_to_mat(quat) -> np.ndarray:
-    w, x, y, z = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
-
-
-def yaw_quat(yaw: float) -> np.ndarray:
-    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
 def _vec(values, n: int, name: str) -> tuple[float, ...]:
@@ -66,7 +55,7 @@ class Box:
 
     @property
     def rotation(self) -> np.ndarray:
-        return quat_to_mat(self.quat)
+        return quat_to_matrix(self.quat)
 
     def corners(self) -> np.ndarray:
         """(8, 3) world corners."""
@@ -178,7 +167,7 @@ class Terrain:
 
     def transformed(self, yaw: float = 0.0, offset=(0.0, 0.0, 0.0)) -> "Terrain":
         """The terrain rotated by `yaw` about the world z axis, then shifted by `offset`."""
-        rot = quat_to_mat(yaw_quat(yaw))
+        rot = quat_to_matrix(yaw_quat(yaw))
         q = yaw_quat(yaw)
         boxes = []
         for b in self.boxes:
