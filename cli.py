@@ -88,13 +88,16 @@ def train(
     seed: int = typer.Option(None, "--seed", help="Random seed (default 0)."),
     threads: int = typer.Option(2, "--threads", help="Torch and physics threads."),
     save_every: int = typer.Option(50, "--save-every", help="Checkpoint every N iterations (and at the end)."),
+    init_std: float = typer.Option(None, "--init-std", help="Initial action std (default 1.0; new runs only)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ):
     """Train the behaviour world model tracker with PPO."""
     from wbc.train import TrainError, train as run_training
+    overrides = {"init_noise_std": init_std} if init_std is not None else None
     try:
         run_training(data, out, preset_name=preset, num_envs=envs, iterations=iterations, resume=resume,
-                     seed=seed, num_threads=threads, save_every=save_every, quiet=quiet)
+                     seed=seed, num_threads=threads, save_every=save_every, quiet=quiet,
+                     model_overrides=overrides)
     except TrainError as error:
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)

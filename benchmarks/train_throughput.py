@@ -49,47 +49,75 @@ def raw_physics(env: TrackingEnv, steps: int, threads: int) -> float:
     return env.num_envs * steps / (time.perf_counter() - t)
 
 
+def policy_step(trainer: Trainer, obs, steps: int) -> float:
+    """Seconds per batched policy step (ppo.act + process_step on a fixed observation, no env)."""
+    from wbc.env import StepResult
+    n = trainer.env.num_envs
+    result = StepResult(obs=obs, reward=np.zeros(n, np.float32), terminated=np.zeros(n, bool),
+                        truncated=np.zeros(n, bool))
+    ppo = trainer.ppo
+    ppo.start_rollout()
+    t = time.perf_counter()
+    for _ in range(steps):
+        ppo.act(obs)
+        ppo.process_step(result)
+    return (time.perf_counter() - t) / steps
+
+
+def spread(values) -> str:
+    v = np.asarray(values, float)
+    return f"{np.median(v):9.0f}  [{v.min():.0f}-{v.max():.0f}]"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--preset", default="paper")
     ap.add_argument("--num-envs", type=int, default=64)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--iterations", type=int, default=3, help="training iterations to time")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="interleaved rounds of raw physics / env.step / collection (median [min-max])")
+    ap.add_argument("--iterations", type=int, default=2, help="training iterations to time")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = preset(args.preset, num_envs=args.num_envs, num_threads=args.threads)
     env = TrackingEnv(standing_library(), args.num_envs, seed=0, num_threads=args.threads)
-    env.reset()
+    obs = env.reset()
     decimation = env.cfg.decimation
-
-    physics = raw_physics(env, 50 * decimation, args.threads) / decimation
-    env.reset()
-    rng = np.random.default_rng(0)
-    t = time.perf_counter()
-    steps = 48
-    for _ in range(steps):
-        env.step(rng.normal(0.0, 0.1, (args.num_envs, 29)))
-    env_rate = args.num_envs * steps / (time.perf_counter() - t)
-
     trainer = Trainer(env, cfg, out_dir=None, quiet=True)
     trainer.collect()                                            # warm-up
-    collect, train = [], []
+    policy_s = policy_step(trainer, obs, cfg.ppo.num_steps)
+    trainer.obs = None                                           # collection restarts from a reset
+    rng = np.random.default_rng(0)
+    physics, env_rate, collect, ratio = [], [], [], []
+    for _ in range(args.rounds):                  # interleaved, so that load changes hit all figures
+        env.reset()
+        p = raw_physics(env, 24 * decimation, args.threads) / decimation
+        env.reset()
+        t = time.perf_counter()
+        for _ in range(24):
+            env.step(rng.normal(0.0, 0.1, (args.num_envs, 29)))
+        e = args.num_envs * 24 / (time.perf_counter() - t)
+        c = trainer.collect()["collect/steps_per_s"]
+        physics.append(p); env_rate.append(e); collect.append(c); ratio.append(c / p)
+    train = []
     for _ in range(args.iterations):
         stats = trainer.iterate()
-        collect.append(stats["collect/steps_per_s"])
         train.append(stats["perf/samples_per_s"])
         update_s = stats["update/seconds"]
     env.close()
-    collect_rate, train_rate = float(np.median(collect)), float(np.median(train))
     print(f"preset {args.preset} ({trainer.model.policy_parameters() / 1e6:.2f}M policy parameters), "
-          f"{args.num_envs} envs, {args.threads} threads, {cfg.ppo.num_steps} steps per iteration")
-    print(f"raw physics        {physics:9.0f} control steps/s  ({physics * decimation:.0f} physics steps/s)")
-    print(f"env.step           {env_rate:9.0f} control steps/s  ({env_rate / physics:.0%} of raw physics)")
-    print(f"collection         {collect_rate:9.0f} samples/s        ({collect_rate / physics:.0%} of raw physics, "
-          f"{collect_rate / env_rate:.0%} of env.step)")
-    print(f"training (e2e)     {train_rate:9.0f} samples/s        (update {update_s:.2f} s per iteration)")
-    ratio = collect_rate / physics
-    print(f"collection / raw physics = {ratio:.2f}  (target >= 0.50: {'met' if ratio >= 0.5 else 'NOT met'})")
+          f"{args.num_envs} envs, {args.threads} threads, {cfg.ppo.num_steps} steps per iteration, "
+          f"{args.rounds} rounds: median [min-max]")
+    print(f"raw physics        {spread(physics)} control steps/s")
+    print(f"env.step           {spread(env_rate)} control steps/s  "
+          f"({np.median(np.divide(env_rate, physics)):.0%} of raw physics)")
+    print(f"collection         {spread(collect)} samples/s        "
+          f"({np.median(np.divide(collect, env_rate)):.0%} of env.step)")
+    print(f"policy step        {policy_s * 1e3:9.1f} ms per batched step (act + process_step, {args.num_envs} envs)")
+    print(f"training (e2e)     {spread(train)} samples/s        (update {update_s:.2f} s per iteration)")
+    r = np.asarray(ratio)
+    print(f"collection / raw physics = {np.median(r):.2f} [{r.min():.2f}-{r.max():.2f}]  "
+          f"(target >= 0.50: {'met' if np.median(r) >= 0.5 else 'NOT met'})")
 
 
 if __name__ == "__main__":

@@ -456,7 +456,11 @@ class TrackingEnv:
                 "started": self.started, "num_envs": self.num_envs,
                 "episode": {k: np.array(getattr(self, k)) for k in self.EPISODE_STATE},
                 "physics": physics, "physics_spec": int(spec),
-                "joint_offset": self.joint_offset.copy(), "friction": self.friction.copy()}
+                "joint_offset": self.joint_offset.copy(), "friction": self.friction.copy(),
+                "model": {k: np.stack([getattr(m, k) for m in self.models]) for k in self.RANDOMIZED_FIELDS}}
+
+    #: model fields written by the startup randomization (restored when another seed built this env)
+    RANDOMIZED_FIELDS = ("geom_friction", "geom_solref", "body_mass", "body_inertia", "body_ipos")
 
     def load_state_dict(self, d: dict) -> None:
         self.sampler.load_state_dict(d["sampler"])
@@ -467,9 +471,16 @@ class TrackingEnv:
             return
         if int(d["num_envs"]) != self.num_envs:
             raise ValueError(f"env state has {d['num_envs']} envs, this env {self.num_envs}")
-        # startup randomization is drawn from the seed at construction: it must be the same
-        if not (np.array_equal(d["joint_offset"], self.joint_offset) and np.array_equal(d["friction"], self.friction)):
-            raise ValueError("env state was saved with another seed or randomization config")
+        # startup randomization is drawn from the seed at construction; an env built with another
+        # seed takes the saved one over (model fields, joint offsets, friction observation)
+        if not all(np.array_equal(d["model"][k], np.stack([getattr(m, k) for m in self.models]))
+                   for k in self.RANDOMIZED_FIELDS) or not np.array_equal(d["joint_offset"], self.joint_offset):
+            for i, m in enumerate(self.models):
+                for k in self.RANDOMIZED_FIELDS:
+                    getattr(m, k)[...] = d["model"][k][i]
+                mujoco.mj_setConst(m, mujoco.MjData(m))
+            self.joint_offset[...] = d["joint_offset"]
+            self.friction[...] = d["friction"]
         for k in self.EPISODE_STATE:
             getattr(self, k)[...] = d["episode"][k]
         spec = mujoco.mjtState(int(d["physics_spec"]))

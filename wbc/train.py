@@ -278,6 +278,9 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
                          seed=seed or 0, num_threads=num_threads, save_every=save_every)
         except ValueError as error:
             raise TrainError(str(error)) from error
+        std = (model_overrides or {}).get("init_noise_std", 1.0)
+        if not (std > 0 and np.isfinite(std)):
+            raise TrainError(f"--init-std must be a positive number, not {std}")
         cfg = replace(cfg, model=replace(cfg.model, **(model_overrides or {})),
                       ppo=replace(cfg.ppo, **(ppo_overrides or {})))
         if (out / CHECKPOINT).exists():

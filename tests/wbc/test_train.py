@@ -71,6 +71,9 @@ def test_cli_reports_missing_and_wrong_datasets_without_traceback(tmp_path):
     result = runner.invoke(wbc_app, ["train", "--data", str(bad), "--out", str(tmp_path / "run"), "--quiet"])
     assert result.exit_code == 1
     assert "not a terrainforge dataset" in result.output and "Traceback" not in result.output
+    result = runner.invoke(wbc_app, ["train", "--data", str(bad), "--out", str(tmp_path / "run"), "--quiet",
+                                     "--init-std", "0"])
+    assert result.exit_code == 1 and "--init-std" in result.output and "Traceback" not in result.output
 
 
 # ------------------------------------------------------------------------------ real env --
