@@ -771,20 +771,43 @@ class UnderTableParams:
                    hand_in=_u(rng, 0.1, 0.18), spread=_u(rng, 0.17, 0.23), hold=_u(rng, 1.0, 2.0))
 
 
+# (pelvis behind the feet's midpoint, pelvis pitch, palms further in, palms' half spread change):
+# tried in turn until the forearms clear the slab's front edge. Upright and a little back keeps
+# the shoulders high, so the forearms reach the palms from above the edge (leaning forward, the
+# previous default, put elbows / wrists 6-29 mm into the edge on two thirds of the seeds).
+UNDER_TABLE_POSES = ((0.05, 0.0, 0.0, 0.0), (0.08, -0.04, -0.02, 0.03), (0.03, 0.04, 0.03, 0.03),
+                     (0.1, -0.06, 0.0, -0.02))
+
+
 def _under_table_scene(p: UnderTableParams, rng) -> Scene:
     e = p.edge
     boxes = _table(e, e + p.depth, -p.width / 2, p.width / 2, p.height, p.thickness)
     terrain = Terrain(tuple(boxes))
     x_left = e + p.overhang - FOOT_HALF_LENGTH - 0.035
     x_right = x_left - 0.3
-    presses = [(k, [e + p.hand_in, y, p.height], [e - 0.07, y, p.height + 0.12])
-               for k, y in ((0, p.spread), (1, -p.spread))]
-    qpos, contacts = _press_script(terrain, x_right, [("left", [x_left, 0.11, 0.0])],
-                                   (-0.0, 0.12, 0.0), presses, p.hold, rng, Terrain(()),
-                                   _posture_with(_arms_down_posture(), left_shoulder_roll_joint=0.35,
-                                                 right_shoulder_roll_joint=-0.35))
+    posture = _posture_with(_arms_down_posture(), left_shoulder_roll_joint=0.35, right_shoulder_roll_joint=-0.35)
+    state = rng.bit_generator.state
+    best = None
+    for dx, pitch, hin, dspread in UNDER_TABLE_POSES:
+        rng.bit_generator.state = state      # same timing jitter for every candidate
+        presses = [(k, [e + p.hand_in + hin, y, p.height], [e - 0.15, y, p.height + 0.2])
+                   for k, y in ((0, p.spread + dspread), (1, -p.spread - dspread))]
+        try:
+            qpos, contacts = _press_script(terrain, x_right, [("left", [x_left, 0.11, 0.0])],
+                                           (dx, pitch, 0.0), presses, p.hold, rng, Terrain(()), posture)
+        except SynthError:
+            continue
+        pen = check.max_penetration(qpos, terrain)
+        if best is None or pen < best[0]:
+            best = (pen, qpos, contacts, (dx, pitch, hin, dspread))
+        if pen <= MAX_PENETRATION - 0.001:
+            break
+    if best is None:
+        raise SynthError("IK failed for every under-table pose")
+    _, qpos, contacts, pose = best
     return Scene(qpos, boxes, ["table_top"] + ["table_leg"] * 4, [0], contacts, "other",
-                 {"under": {"box": 0, "links": ["left_foot", "left_shin"]}})
+                 {"under": {"box": 0, "links": ["left_foot", "left_shin"]},
+                  "pose": dict(zip(("pelvis_back", "pitch", "hand_in_extra", "spread_extra"), pose))})
 
 
 _register(Family("under_table", "other", UnderTableParams, _under_table_scene, UnderTableParams.__doc__))
