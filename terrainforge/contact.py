@@ -36,6 +36,9 @@ class ContactParams:
         Torso (lying, backrest) and hands (tables, walls) may touch supports facing any way.
     carried_links: links whose impact is measured relative to the root: a hand that stops because
         the whole body stopped (landing on a seat, a hop) was carried, it did not touch anything.
+        carried_decel: their impact threshold (m/s^2): hands are placed on a table gently, and the
+        relative measure already discounts the body's own stops. carried_min_duration: their shortest
+        contact (s): a hand rests on a table for a while, an arm swing pauses for a moment.
     chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
 
     smoothing_window: float = 0.14
@@ -52,6 +55,8 @@ class ContactParams:
     upward_links: tuple = ("foot", "shin", "thigh", "hip", "pelvis")
     upward_cos: float = 0.7
     carried_links: tuple = ("hand", "forearm", "torso")
+    carried_decel: float = 1.5
+    carried_min_duration: float = 0.4
 
 
 @dataclass(frozen=True)
@@ -98,7 +103,7 @@ def kinematics(pos: np.ndarray, fps: float, params: ContactParams):
 
 
 def contact_onsets(vel: np.ndarray, acc: np.ndarray, nrm: np.ndarray, fps: float,
-                   params: ContactParams) -> tuple[np.ndarray, np.ndarray]:
+                   params: ContactParams, decel: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(start allowed, tangential speed), both (T, K): still now, and an impact in the recent past.
     `acc` is the acceleration the impact test reads (relative to the root for carried links)."""
     v_n = np.einsum("tki,tki->tk", vel, nrm)
@@ -110,7 +115,7 @@ def contact_onsets(vel: np.ndarray, acc: np.ndarray, nrm: np.ndarray, fps: float
     # maximum over [t - width + 1, t]: a trailing window
     impact = maximum_filter1d(np.where(aligned, -a_n, 0.0), size=width, axis=0,
                               origin=(width - 1) // 2, mode="nearest")
-    return still & (impact > params.decel), v_t
+    return still & (impact > (params.decel if decel is None else decel)), v_t
 
 
 def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
@@ -169,6 +174,7 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         return empty_contacts(replay.link_names)
     lowest = replay.samples_at(0)[:, 2].min()
     min_frames = int(np.ceil(params.min_duration * fps))
+    carried_frames = int(np.ceil(params.carried_min_duration * fps))
     _, _, root_acc = kinematics(replay.root_pos[:, None, :], fps, params)
     carried_link = np.array([any(n.endswith(k) for k in params.carried_links) for n in replay.link_names], bool)
     smooth_pose, vel_pose, acc_pose = geom_kinematics(replay, params)
@@ -181,14 +187,17 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         vel = _at(vel_pose[:, g], local, True)
         acc = _at(acc_pose[:, g], local, True)
         nrm = _at(raw_pose[:, g], local_n, False)
-        if carried_link[replay.sample_link[index[0]]]:
+        carried = carried_link[replay.sample_link[index[0]]]
+        if carried:
             acc = acc - root_acc.astype(np.float32)
-        start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params)
+        start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params,
+                                       params.carried_decel if carried else params.decel)
         first = _at(raw_pose[:1, g], local, True)[0]
         supporting = first[:, 2] < lowest + params.initial_band
         start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)
+        shortest = carried_frames if carried else min_frames
         for k, a, b in run_state_machine(smooth, start_ok, v_t, params):
-            if b - a + 1 < min_frames:
+            if b - a + 1 < shortest:
                 continue
             n = nrm[a:b + 1, k].mean(axis=0, dtype=np.float64)
             rows.append((smooth[a:b + 1, k].mean(axis=0, dtype=np.float64), n / max(np.linalg.norm(n), 1e-9),
