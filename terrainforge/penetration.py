@@ -30,9 +30,11 @@ class PenetrationParams:
     """margin: depth (m) inside the robot that counts as penetration (retargeting error is cm-sized).
     probe_depths: distances (m) beyond the contact surface probed for the implied solid.
     probe_margin: the same tolerance for the probes.
-    column_step: upward-facing supports also probe their column down to the floor, every this (m);
-        a raised support under a foot must be solid to the ground, unlike a hand on a table top,
-        so columns are probed only up to column_depth (m) below the contact.
+    column_step: upward-facing supports also probe their column down to the floor, every this (m),
+        up to column_depth (m) below the contact: a raised support under a foot is solid for a while.
+    thin_links / thin_depth: contacts of these links (hands on a table top, a forearm on a ledge)
+        imply only a thin solid: they are probed no deeper than thin_depth (m) and get no column,
+        since the robot may stand with its legs right under the table.
     span_padding: seconds around a contact during which the robot is not tested against its point."""
 
     margin: float = 0.01
@@ -41,6 +43,8 @@ class PenetrationParams:
     column_step: float = 0.03
     column_depth: float = 0.3
     up_cos: float = 0.7
+    thin_links: tuple = ("hand", "forearm")
+    thin_depth: float = 0.04
     span_padding: float = 0.1
 
 
@@ -93,10 +97,13 @@ def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, p
 def probe_points(contacts: Contacts, floor_z: float, params: PenetrationParams):
     """Probe points (and the contact each belongs to) inside the solid each contact implies."""
     owners, probes = [], []
+    names = np.array(contacts.link_names)[contacts.link] if len(contacts) else np.zeros(0, str)
+    thin = np.array([n.endswith(params.thin_links) for n in names], bool)
     for depth in params.probe_depths:
-        probes.append(contacts.position + depth * contacts.normal)
-        owners.append(np.arange(len(contacts)))
-    up = -contacts.normal[:, 2] > params.up_cos
+        probed = ~thin | (depth <= params.thin_depth)
+        probes.append(contacts.position[probed] + depth * contacts.normal[probed])
+        owners.append(np.flatnonzero(probed))
+    up = (-contacts.normal[:, 2] > params.up_cos) & ~thin
     for depth in np.arange(params.column_step, params.column_depth + 1e-9, params.column_step):
         z = contacts.position[:, 2] - depth
         below = up & (z > floor_z + params.column_step / 2)
