@@ -949,3 +949,138 @@ def _seat_scene(p: SeatParams, rng) -> Scene:
 
 
 _register(Family("seat", "chair", SeatParams, _seat_scene, SeatParams.__doc__))
+
+
+# ============================================================================ toe pivots (heel rise of a planted foot)
+TOE_PIVOT = np.array([0.132, 0.0, -0.025])   # ankle-roll frame: centre of the front end of the sole capsules
+
+
+def _pivot_delta(pitch, yaw) -> np.ndarray:
+    """Sole-point displacement (N, 3) of a foot pitched toes-down by `pitch` about its toe pivot."""
+    from terrainforge.synth.ik import SOLE_OFFSET
+    pitch = np.atleast_1d(np.asarray(pitch, float))
+    yaw = np.broadcast_to(np.asarray(yaw, float), pitch.shape)
+    v = SOLE_OFFSET - TOE_PIVOT
+    out = np.zeros((len(pitch), 3))
+    for i, (p, y) in enumerate(zip(pitch, yaw)):
+        from terrainforge.synth.plan import _rpy_mat
+        out[i] = _rpy_mat(0.0, p, y) @ v - _rot_z(y) @ v
+    return out
+
+
+def _rot_z(yaw) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def _heel_rise(plan: Plan, k: int, t0: float, t1: float, pitch: float, release: float = 0.8,
+               lift: float = 0.03) -> dict:
+    """Foot `k`, planted from before `t0` until a swing that starts after `t1`, lifts its heel
+    (pivoting about its toe, which stays still) to `pitch` between `t0` and `t1` and holds it;
+    the following swing starts from that pitch and flattens the foot over its first `release`
+    of the swing phase. Returns the foot's toe contact span; the flat span before it is cut at t0."""
+    fps = plan.fps
+    a, b = int(round(t0 * fps)), int(round(t1 * fps))
+    st = plan.stance[k]
+    if not st[a:b + 1].all():
+        raise SynthError("heel rise outside a stance")
+    e = b
+    while e + 1 < plan.num_frames and st[e + 1]:
+        e += 1
+    s_end = e + 1
+    while s_end < plan.num_frames and not st[s_end]:
+        s_end += 1
+    yaw = plan.foot_yaw[k, a]
+    th = np.zeros(plan.num_frames)
+    th[a:b + 1] = pitch * min_jerk(np.linspace(0, 1, b - a + 1))
+    th[b + 1:e + 1] = pitch
+    n = s_end - (e + 1)
+    if n > 0:
+        u = np.arange(1, n + 1) / (n + 1)
+        th[e + 1:s_end] = pitch * (1 - min_jerk(u / release))
+    sel = np.arange(a, s_end)
+    delta = _pivot_delta(th[sel], yaw)
+    plan.foot_pos[k, sel] += delta
+    if n > 0:   # the toe leaves its support upwards before it moves forward (zero speed at landing)
+        plan.foot_pos[k, e + 1:s_end, 2] += lift * 6.75 * u * (1 - u) ** 2
+    plan.foot_pitch[k, sel] = np.maximum(plan.foot_pitch[k, sel], th[sel]) if False else \
+        np.where(plan.stance[k, sel], th[sel], np.maximum(plan.foot_pitch[k, sel] * (th[sel] <= 1e-9), th[sel]))
+    side = ("left_foot", "right_foot")[k]
+    for c in plan.contacts:
+        if c["link"] == side and c["first_frame"] <= a <= c["last_frame"]:
+            support = c["support"]
+            c["last_frame"] = a
+            break
+    else:
+        raise SynthError("no flat contact before the heel rise")
+    return {"link": side, "support": support, "first_frame": a + 1, "last_frame": e, "pivot": True,
+            "offset": [float(v) for v in TOE_PIVOT]}
+
+
+# ============================================================================ stairs down
+@dataclass(frozen=True)
+class StairsDownParams:
+    """The robot starts on a top landing (`stairs` box) and walks down `steps` risers (2-6; the
+    last one onto the floor), step-to (left leads onto each tread, right joins), standing finally
+    on the floor. Rise 0.10-0.18, run 0.27-0.35. The G1's ankle dorsiflexion (0.87 rad) does not
+    let the trailing foot stay flat while the leading leg reaches down a riser, so while the
+    leading foot descends the trailing heel rises (the foot pivots about its toe, which stays
+    still) and the trailing foot's swing starts from that heel-up pose."""
+
+    steps: int = 3
+    rise: float = 0.14
+    run: float = 0.30
+    width: float = 0.8
+    landing_depth: float = 0.7
+    heel: float = 0.5           # trailing foot's heel-rise pitch (rad)
+
+    @classmethod
+    def sample(cls, rng) -> "StairsDownParams":
+        return cls(steps=int(rng.integers(2, 7)), rise=_u(rng, 0.10, 0.18), run=_u(rng, 0.27, 0.35),
+                   width=_u(rng, 0.6, 1.2), landing_depth=_u(rng, 0.5, 0.8), heel=_u(rng, 0.55, 0.7))
+
+    def boxes(self) -> list[Box]:
+        """Landing (x up to 0.2) first, then the treads going down along +x."""
+        out = [Box.from_extent([0.2 - self.landing_depth, -self.width / 2, 0.0],
+                               [0.2, self.width / 2, self.steps * self.rise], category="stairs")]
+        for i in range(1, self.steps):
+            x0 = 0.2 + (i - 1) * self.run
+            out.append(Box.from_extent([x0, -self.width / 2, 0.0], [x0 + self.run, self.width / 2,
+                                        (self.steps - i) * self.rise], category="stairs"))
+        return out
+
+
+def _stairs_down_scene(p: StairsDownParams, rng) -> Scene:
+    boxes = p.boxes()
+    terrain = Terrain(tuple(boxes))
+    H = p.steps * p.rise
+    w = _jit(rng, STANCE_HALF_WIDTH, 0.05)
+    x_start = 0.2 - FOOT_HALF_LENGTH - 0.03           # toes 3 cm behind the landing's edge
+    tl = Timeline(terrain, [x_start, w, H], [x_start, -w, H], toe_off=0.2)
+    fast = p.steps >= 5                # six risers in 15 s
+    sw, sh = _jit(rng, 0.52 if fast else 0.6), _jit(rng, 0.28 if fast else 0.32)
+    tl.hold(_jit(rng, 0.6))
+    lead_swings = []
+    for i in range(1, p.steps + 1):
+        z = (p.steps - i) * p.rise
+        if i < p.steps:
+            x = 0.2 + (i - 1) * p.run + p.run / 2 - 0.01
+        else:
+            x = 0.2 + (p.steps - 1) * p.run + FOOT_HALF_LENGTH + 0.04   # heel 4 cm past the riser
+        tl.shift("right", sh, fwd=0.3)
+        t0 = tl.t
+        tl.swing("left", [x, w, z], duration=sw, carry=0.5)
+        lead_swings.append((t0, tl.t))
+        tl.hold(_jit(rng, 0.2 if fast else 0.3))
+        tl.step("right", [x, -w, z], shift_duration=sh, swing_duration=sw, fwd=0.8)
+    tl.shift("both", sh).hold(_jit(rng, 1.0))
+    plan = tl.build()
+    extra = []
+    for t0, t1 in lead_swings:
+        extra.append(_heel_rise(plan, 1, t0 + 0.3 * (t1 - t0), t1, p.heel))
+    plan.contacts.extend(extra)
+    qpos = _solve(plan.targets(), plan.stance)
+    return Scene(qpos, boxes, ["landing"] + ["tread"] * (p.steps - 1), list(range(p.steps)), plan.contacts, "stairs")
+
+
+_register(Family("stairs_down", "stairs", StairsDownParams, _stairs_down_scene, StairsDownParams.__doc__))
