@@ -11,7 +11,9 @@ from terrainforge.synth.families import (FAMILIES, MAX_PENETRATION, Family, Synt
 from terrainforge.synth.terrain import CATEGORIES  # noqa: E402
 
 # a seed known to be clean for each family (the bench itself retries seed + 1000 k)
-FAST_SEEDS = {"box": 4, "stairs_up": 1, "adjacent_heights": 1, "table_push": 1, "under_table": 5, "seat": 1}
+FAST_SEEDS = {"box": 4, "stairs_up": 1, "adjacent_heights": 1, "table_push": 1, "under_table": 5, "seat": 1,
+              "stairs_down": 1}
+BACKREST_SEED = 3   # a `seat` seed with a backrest
 
 
 def test_registry():
@@ -52,7 +54,7 @@ def test_family_instance_is_clean_and_deterministic(name):
     from terrainforge.synth.check import sole_points
     soles = sole_points(m1.qpos)
     for c in t1.meta["contacts"]:
-        if c["link"].endswith("_foot"):
+        if c["link"].endswith("_foot") and not c.get("pivot"):
             k = 0 if c["link"].startswith("left") else 1
             s = soles[k, c["first_frame"]:c["last_frame"] + 1]
             top = t1.floor_z if c["support"] == "floor" else t1.boxes[c["support"]].top_face_height()
@@ -72,6 +74,31 @@ def test_under_table_slab_is_free_beneath():
     slab = t.boxes[0]
     assert t.meta["roles"][0] == "table_top" and slab.corners()[:, 2].min() > t.floor_z + 0.5
     assert t.meta["touched"][0] and t.meta["untouched"] == [1, 2, 3, 4]     # legs are context
+
+
+def test_seat_backrest_torso_rests_on_it():
+    m, t = FAMILIES["seat"].generate(BACKREST_SEED)
+    _rules(m, t)
+    assert t.meta["backrest"] and t.meta["roles"] == ["seat", "backrest"]
+    assert all(b.category == "chair" for b in t.boxes)
+    torso = [c for c in t.meta["contacts"] if c["link"] == "torso"]
+    assert len(torso) == 1 and torso[0]["support"] == 1
+    assert -0.005 <= t.meta["min_clearance"][1] <= 0.0            # the back rests on it, 2 mm in
+
+
+def test_stairs_down_trailing_heel_pivots_on_the_toe():
+    from terrainforge.synth.families import _contact_points
+    m, t = FAMILIES["stairs_down"].generate(FAST_SEEDS["stairs_down"])
+    roles = t.meta["roles"]
+    assert roles[0] == "landing" and set(roles[1:]) <= {"tread"}
+    tops = [b.top_face_height() for b in t.boxes]
+    assert all(a > b for a, b in zip(tops, tops[1:]))                # going down
+    pivots = [c for c in t.meta["contacts"] if c.get("pivot")]
+    assert len(pivots) == len(t.boxes)                               # one per riser
+    for c, pts in zip(pivots, _contact_points(m.qpos, pivots)):
+        assert np.ptp(pts, axis=0).max() < 0.002                       # the toe stays put
+    last = max(t.meta["contacts"], key=lambda c: c["last_frame"])
+    assert last["support"] == "floor"
 
 
 def test_check_clip_rejects_penetration():
