@@ -269,14 +269,6 @@ def read_dataset(path: str | Path, columns: list[str] | None = None) -> pa.Table
     return table
 
 
-def qpos_of(table: pa.Table, row: int) -> np.ndarray:
-    """(T, 36) float32 qpos of one row, without going through Python lists."""
-    clip = table.column("qpos").chunk(0) if table.column("qpos").num_chunks == 1 else \
-        table.column("qpos").combine_chunks()
-    values = clip[row].values.flatten().to_numpy(zero_copy_only=False)
-    return values.reshape(-1, 36)
-
-
 def records_from_table(table: pa.Table) -> list[ClipRecord]:
     qpos_col = table.column("qpos").combine_chunks()
     rows = table.drop_columns(["qpos"]).to_pylist()

@@ -40,8 +40,8 @@ class Annotation:
     validation: Validation = Validation()   # physical checks of the result (terrainforge.validate)
 
     @property
-    def contact_seconds(self) -> float:
-        """Seconds in which at least one surviving contact lies on a raised primitive."""
+    def contact_frames(self) -> int:
+        """Frames in which at least one surviving contact lies on a raised primitive."""
         frames: set[int] = set()
         for fit in self.fits:
             for k in fit.members:
@@ -88,7 +88,7 @@ def annotate_motion(motion: Motion, model: mujoco.MjModel,
 def to_record(annotation: Annotation, motion: Motion, clip_id: str, source: str) -> ClipRecord:
     return ClipRecord(clip_id=clip_id, source=source, qpos=motion.qpos, floor_z=annotation.floor_z,
                       category=annotation.category, primitives=annotation.primitives, fps=motion.fps,
-                      contact_seconds=annotation.contact_seconds / motion.fps,
+                      contact_seconds=annotation.contact_frames / motion.fps,
                       num_contact_points=len(annotation.supports),
                       penetration_max=annotation.validation.penetration_max,
                       penetration_rate=annotation.validation.penetration_rate,
