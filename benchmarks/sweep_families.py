@@ -1,5 +1,6 @@
 """Try seeds 0..N-1 of every benchmark scene family and print how many came out clean and how
-long generation took (one core).
+long generation took (one core), and the variants among the clean ones (`box`: step_up / hands,
+`seat`: with / without a backrest, `stairs_down`: toe-pivot spans).
 
     TERRAINFORGE_CACHE=... python benchmarks/sweep_families.py [--seeds 20] [--family NAME ...]
 """
@@ -22,12 +23,20 @@ def main(argv=None) -> None:
     total_ok = total = 0
     for name in args.family or list(FAMILIES):
         fam = FAMILIES[name]
-        ok, times, durations, why = 0, [], [], Counter()
+        ok, times, durations, why, variants = 0, [], [], Counter(), Counter()
         for seed in range(args.seeds):
             t0 = time.perf_counter()
             try:
-                motion, _ = fam.generate(seed)
+                motion, terrain = fam.generate(seed)
                 ok += 1
+                meta = terrain.meta
+                if "mode" in meta:
+                    variants[meta["mode"]] += 1
+                if "backrest" in meta:
+                    variants["backrest" if meta["backrest"] else "no backrest"] += 1
+                pivots = sum(1 for c in meta["contacts"] if c.get("pivot"))
+                if pivots:
+                    variants["toe spans"] += pivots
                 durations.append(motion.duration)
             except SynthError as exc:
                 text = str(exc).split(": ", 1)[-1]
@@ -37,8 +46,9 @@ def main(argv=None) -> None:
         total += args.seeds
         mean_clip = sum(durations) / len(durations) if durations else float("nan")
         reasons = ", ".join(f"{k} x{v}" for k, v in why.most_common(3))
+        kinds = ", ".join(f"{k} {v}" for k, v in sorted(variants.items()))
         print(f"{name:18s} {ok:3d}/{args.seeds:<3d} {sum(times) / len(times):7.2f} {max(times):7.2f} "
-              f"{mean_clip:7.1f}  {reasons}")
+              f"{mean_clip:7.1f}  {reasons}" + (f"  [{kinds}]" if kinds else ""), flush=True)
     print(f"{'all':18s} {total_ok:3d}/{total}")
 
 

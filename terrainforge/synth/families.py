@@ -1003,8 +1003,7 @@ def _heel_rise(plan: Plan, k: int, t0: float, t1: float, pitch: float, release: 
     plan.foot_pos[k, sel] += delta
     if n > 0:   # the toe leaves its support upwards before it moves forward (zero speed at landing)
         plan.foot_pos[k, e + 1:s_end, 2] += lift * 6.75 * u * (1 - u) ** 2
-    plan.foot_pitch[k, sel] = np.maximum(plan.foot_pitch[k, sel], th[sel]) if False else \
-        np.where(plan.stance[k, sel], th[sel], np.maximum(plan.foot_pitch[k, sel] * (th[sel] <= 1e-9), th[sel]))
+    plan.foot_pitch[k, sel] = np.where(plan.stance[k, sel] | (th[sel] > 1e-9), th[sel], plan.foot_pitch[k, sel])
     side = ("left_foot", "right_foot")[k]
     for c in plan.contacts:
         if c["link"] == side and c["first_frame"] <= a <= c["last_frame"]:
