@@ -269,7 +269,7 @@ class Timeline:
             sel = (time >= a.t) & (time <= b.t + 1e-9)
             u = (time[sel] - a.t) / max(b.t - a.t, 1e-9)
             s = min_jerk(u)[:, None]
-            sz = landing_profile(u, 4.0, 2.0) if b.land else s[:, 0]
+            sz = landing_profile(u, 5.0, 2.0) if b.land else s[:, 0]
             pel_xy[sel] = a.xy + (b.xy - a.xy) * s
             pel_rpy[sel] = a.rpy + (b.rpy - a.rpy) * s
             pel_z[sel] = key_z[j] + (key_z[j + 1] - key_z[j]) * sz
