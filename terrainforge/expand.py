@@ -30,6 +30,8 @@ class ExpandParams:
     min_thickness: thinnest (m) horizontal box kept when the robot passes beneath it.
     max_shrink: furthest (m) a side face is pulled in when the initial box meets the robot (a seat's
         front edge under the thighs hanging over it; parts carried past the edge leave contacts too).
+    thin_links: horizontal supports touched only by these (a table under the hands) grow as a slab
+        first and then reach down as far as the robot allows, instead of standing on the floor first.
     min_supported: least share of the box's contacts that must stay on a shrunk contact face;
         a patch the robot keeps moving through is no support. face_band: contacts within this (m)
         of the face count as touching it."""
@@ -41,6 +43,7 @@ class ExpandParams:
     contact_padding: int = 10
     min_thickness: float = 0.04
     max_shrink: float = 0.06
+    thin_links: tuple = ("hand", "forearm")
     min_supported: float = 0.6
     face_band: float = 0.015
 
@@ -130,6 +133,11 @@ def local_obstacles(fit: BoxFit, others: list[BoxFit]) -> tuple:
     return tuple(out)
 
 
+def _lower_bottom_clear(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, depth: float) -> bool:
+    """Whether the box stays clear with its bottom `depth` below its top."""
+    return caps.clear(np.array([lo[0], lo[1], hi[2] - depth]), hi)
+
+
 def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: float,
                params: ExpandParams = ExpandParams(), others: list[BoxFit] = ()) -> BoxFit | None:
     """The grown box, or None when even its thinnest form intersects the robot. `others` are the
@@ -139,20 +147,21 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
     caps = replace(local_capsules(fit, volume, contacts, params, reach),
                    obstacles=local_obstacles(fit, list(others)))
     lo, hi = -half.copy(), half.copy()
+    thin = fit.horizontal and all(contacts.link_names[k].endswith(params.thin_links)
+                                  for k in np.unique(contacts.link[fit.members]))
+    if thin:
+        lo[2] = hi[2] - min(params.min_thickness, 2 * half[2])
     if not caps.clear(lo, hi):
         lo, hi = shrink_to_clear(caps, lo, hi, params)
         if supported_share(fit, contacts, lo, hi, params.face_band) < params.min_supported:
             return None
     if not caps.clear(lo, hi):
-        if not fit.horizontal:
+        if not fit.horizontal or thin:
             return None
-        thickness = 2 * half[2]
-        def bottom_clear(depth):
-            return caps.clear(np.array([lo[0], lo[1], hi[2] - depth]), hi)
-        if not bottom_clear(params.min_thickness):
+        if not _lower_bottom_clear(caps, lo, hi, params.min_thickness):
             return None
-        depth = _search(bottom_clear, params.min_thickness, thickness, params.iterations)
-        lo[2] = hi[2] - depth
+        lo[2] = hi[2] - _search(lambda d: _lower_bottom_clear(caps, lo, hi, d),
+                                params.min_thickness, 2 * half[2], params.iterations)
     for axis in (0, 1):
         for side in (-1, 1):
             def grown_clear(g, axis=axis, side=side):
@@ -161,6 +170,10 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
                 return caps.clear(l, h)
             g = _search(grown_clear, 0.0, params.max_growth, params.iterations)
             (hi if side > 0 else lo)[axis] += side * g
+    if thin:
+        # a table top first spreads as a slab, then reaches down as far as nothing passes beneath
+        lo[2] = hi[2] - _search(lambda d: _lower_bottom_clear(caps, lo, hi, d),
+                                hi[2] - lo[2], 2 * half[2], params.iterations)
     centre_local = (lo + hi) / 2
     return replace(fit, center=fit.center + fit.rotation @ centre_local, half_size=(hi - lo) / 2)
 

@@ -137,3 +137,16 @@ def test_a_support_the_robot_later_passes_through_is_discarded(g1_model):
     aside = [0.5, 1.0, 0.62]
     kept = filter_penetrating(cloud([above_flight, aside], first=0, last=5), rep, 0.0)
     assert len(kept) == 1 and np.allclose(kept.position[0], aside)
+
+
+def test_a_table_the_robot_passes_beneath_keeps_its_free_space(g1_model):
+    rep = replay(hop_onto(0.3), g1_model)       # the head rises to about 1.8 m mid-hop, at x = 0.5
+    pts = grid(0.4, 0.6, -0.1, 0.1, 2.0)         # palms on a table top 2.0 m high above the path
+    contacts = cloud(pts, link="left_hand", first=0, last=10)
+    fit = fit_boxes(contacts, np.zeros(len(pts), int), floor_z=0.0)[0]
+    volume = RobotVolume.from_replay(rep, contacts.link_names)
+    table = expand_box(fit, volume, contacts, 0.0)
+    head_top = max((np.maximum(volume.seg_a[:, 2], volume.seg_b[:, 2]) + volume.radius))
+    bottom = table.center[2] - table.half_size[2]
+    assert table.center[2] + table.half_size[2] == pytest.approx(2.0, abs=1e-6)
+    assert head_top - ExpandParams().tolerance - 0.01 <= bottom < 2.0 - ExpandParams().min_thickness + 1e-6

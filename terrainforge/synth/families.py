@@ -54,6 +54,8 @@ TOUCH_DIST = 0.005        # a box counts as touched when the robot comes this cl
 
 
 # ============================================================================ checks
+PALM_DESCENT = 0.35   # s for the last centimetres onto a top: a hand is put down (it decelerates
+                      # sharply on arrival, as the annotation's contact test expects), not lowered
 _SITE_OF = {"left_hand": "left_palm", "right_hand": "right_palm"}
 
 
@@ -502,7 +504,7 @@ def _hands_on_top(terrain: Terrain, box: int, face_x: float, height: float, hand
     hands = Hands(plan, posture, ik)
     px = face_x + hand_in
     for k, y in ((0, spread), (1, -spread)):
-        hands.press(k, [px, y, height], [face_x - 0.1, y, height + 0.1], t_lean + 0.3, t_reach, 0.8, hold,
+        hands.press(k, [px, y, height], [face_x - 0.1, y, height + 0.1], t_lean + 0.3, t_reach, PALM_DESCENT, hold,
                     0.5, 1.0, support=box)
     targets = hands.build()
     # palm heights: hand geoms just touch the top (2 mm) at the pose of the held frame
@@ -696,7 +698,7 @@ def _press_script(terrain: Terrain, walk_x: float, feet: list, pelvis_rpy_z: tup
     posture = _arms_down_posture() if posture is None else posture
     hands = Hands(plan, posture, ik)
     for k, point, pre in presses:
-        hands.press(k, point, pre, t_lean + 0.3, 0.9, 0.8, hold, 0.5, 1.0, support=0)
+        hands.press(k, point, pre, t_lean + 0.3, 0.9, PALM_DESCENT, hold, 0.5, 1.0, support=0)
     targets = hands.build()
     held = np.flatnonzero(hands.hold[presses[0][0]])
     for j, (k, _, _) in enumerate(presses):
