@@ -1,6 +1,7 @@
 """Try seeds 0..N-1 of every benchmark scene family and print how many came out clean and how
 long generation took (one core), and the variants among the clean ones (`box`: step_up / hands,
-`seat`: with / without a backrest, `stairs_down`: toe-pivot spans).
+`seat`: with / without a backrest, `stairs_down` / `kneel_platform`: toe-pivot spans,
+`kneel_platform` / `lie_platform`: contacts of shins / pelvis / torso).
 
     TERRAINFORGE_CACHE=... python benchmarks/sweep_families.py [--seeds 20] [--family NAME ...]
 """
@@ -37,6 +38,9 @@ def main(argv=None) -> None:
                 pivots = sum(1 for c in meta["contacts"] if c.get("pivot"))
                 if pivots:
                     variants["toe spans"] += pivots
+                for c in meta["contacts"]:
+                    if c["link"].endswith("_shin") or c["link"] in ("pelvis", "torso"):
+                        variants[f"{c['link']} spans"] += 1
                 durations.append(motion.duration)
             except SynthError as exc:
                 text = str(exc).split(": ", 1)[-1]

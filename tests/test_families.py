@@ -12,7 +12,7 @@ from terrainforge.synth.terrain import CATEGORIES  # noqa: E402
 
 # a seed known to be clean for each family (the bench itself retries seed + 1000 k)
 FAST_SEEDS = {"box": 4, "stairs_up": 1, "adjacent_heights": 1, "table_push": 1, "under_table": 5, "seat": 1,
-              "stairs_down": 1}
+              "stairs_down": 1, "kneel_platform": 0}
 BACKREST_SEED = 3   # a `seat` seed with a backrest
 
 
@@ -99,6 +99,20 @@ def test_stairs_down_trailing_heel_pivots_on_the_toe():
         assert np.ptp(pts, axis=0).max() < 0.002                       # the toe stays put
     last = max(t.meta["contacts"], key=lambda c: c["last_frame"])
     assert last["support"] == "floor"
+
+
+def test_kneel_platform_shins_rest_on_it_toes_pivot():
+    from terrainforge.synth.families import _contact_points
+    m, t = FAMILIES["kneel_platform"].generate(FAST_SEEDS["kneel_platform"])
+    assert t.meta["roles"] == ["platform"] and 0.1 <= t.boxes[0].top_face_height() - t.floor_z <= 0.2
+    assert -0.005 <= t.meta["min_clearance"][0] <= 0.0                # shins rest on it, 2 mm in
+    shins = [c for c in t.meta["contacts"] if c["link"].endswith("_shin")]
+    pivots = [c for c in t.meta["contacts"] if c.get("pivot")]
+    assert len(shins) == 2 and len(pivots) == 2
+    assert all(c["support"] == 0 for c in shins) and all(c["support"] == "floor" for c in pivots)
+    for c, pts in zip(shins + pivots, _contact_points(m.qpos, shins + pivots)):
+        assert np.ptp(pts, axis=0).max() < 0.002
+        assert c["last_frame"] - c["first_frame"] + 1 >= 50                # kneels >= 1 s
 
 
 def test_check_clip_rejects_penetration():
