@@ -6,7 +6,10 @@ Figures (all in control steps = samples per second, 50 Hz control, 4 physics sub
 
 * raw physics   mj_step of every env's MjData in a thread pool, divided by the decimation;
 * env           TrackingEnv.step with random actions (physics + observations + rewards + resets);
-* collection    the rollout loop of training: policy step with KV cache + env.step + storage;
+* collection    the rollout loop of training (`Trainer.collect`: policy step with KV cache +
+                env step + storage), with the run's `--env-groups` (default 1: whole batch);
+* split-batch   the same loop with the other grouping (2 groups when --env-groups is 1):
+                the policy of group k + 1 runs while group k's physics does;
 * training      end-to-end: collection plus the PPO update, samples per second of wall time;
 
 and the ratio collection / raw physics (target >= 50%).
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import time
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 
 import mujoco
 import numpy as np
@@ -57,11 +61,15 @@ def policy_step(trainer: Trainer, obs, steps: int) -> float:
                         truncated=np.zeros(n, bool))
     ppo = trainer.ppo
     ppo.start_rollout()
+    threads = torch.get_num_threads()
+    torch.set_num_threads(trainer.cfg.collect_torch_threads)      # as in Trainer.collect
     t = time.perf_counter()
     for _ in range(steps):
         ppo.act(obs)
         ppo.process_step(result)
-    return (time.perf_counter() - t) / steps
+    seconds = (time.perf_counter() - t) / steps
+    torch.set_num_threads(threads)
+    return seconds
 
 
 def spread(values) -> str:
@@ -77,9 +85,11 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3,
                     help="interleaved rounds of raw physics / env.step / collection (median [min-max])")
     ap.add_argument("--iterations", type=int, default=2, help="training iterations to time")
+    ap.add_argument("--env-groups", type=int, default=1, help="split-batch groups of collection (1 = off)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = preset(args.preset, num_envs=args.num_envs, num_threads=args.threads)
+    cfg = replace(preset(args.preset, num_envs=args.num_envs, num_threads=args.threads),
+                  env_groups=args.env_groups)
     env = TrackingEnv(standing_library(), args.num_envs, seed=0, num_threads=args.threads)
     obs = env.reset()
     decimation = env.cfg.decimation
@@ -88,7 +98,9 @@ def main() -> None:
     policy_s = policy_step(trainer, obs, cfg.ppo.num_steps)
     trainer.obs = None                                           # collection restarts from a reset
     rng = np.random.default_rng(0)
-    physics, env_rate, collect, ratio = [], [], [], []
+    main_cfg = trainer.cfg
+    alt_cfg = replace(main_cfg, env_groups=2 if main_cfg.env_groups == 1 else 1)
+    physics, env_rate, collect, whole, ratio = [], [], [], [], []
     for _ in range(args.rounds):                  # interleaved, so that load changes hit all figures
         env.reset()
         p = raw_physics(env, 24 * decimation, args.threads) / decimation
@@ -97,8 +109,11 @@ def main() -> None:
         for _ in range(24):
             env.step(rng.normal(0.0, 0.1, (args.num_envs, 29)))
         e = args.num_envs * 24 / (time.perf_counter() - t)
+        trainer.cfg = alt_cfg
+        w = trainer.collect()["collect/steps_per_s"]
+        trainer.cfg = main_cfg
         c = trainer.collect()["collect/steps_per_s"]
-        physics.append(p); env_rate.append(e); collect.append(c); ratio.append(c / p)
+        physics.append(p); env_rate.append(e); collect.append(c); whole.append(w); ratio.append(c / p)
     train = []
     for _ in range(args.iterations):
         stats = trainer.iterate()
@@ -112,7 +127,9 @@ def main() -> None:
     print(f"env.step           {spread(env_rate)} control steps/s  "
           f"({np.median(np.divide(env_rate, physics)):.0%} of raw physics)")
     print(f"collection         {spread(collect)} samples/s        "
-          f"({np.median(np.divide(collect, env_rate)):.0%} of env.step)")
+          f"({np.median(np.divide(collect, env_rate)):.0%} of env.step; env_groups = {main_cfg.env_groups})")
+    print(f"  other grouping   {spread(whole)} samples/s        "
+          f"({np.median(np.divide(whole, physics)):.0%} of raw physics; env_groups = {alt_cfg.env_groups})")
     print(f"policy step        {policy_s * 1e3:9.1f} ms per batched step (act + process_step, {args.num_envs} envs)")
     print(f"training (e2e)     {spread(train)} samples/s        (update {update_s:.2f} s per iteration)")
     r = np.asarray(ratio)

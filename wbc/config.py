@@ -145,6 +145,14 @@ class TrainConfig:
         Torch intra-op threads and env physics threads.
     save_every : int, default 50
         Checkpoint every this many iterations (and always at the end).
+    env_groups : int, default 1
+        Split-batch pipelining of collection: the envs are cut into this many contiguous groups
+        and one group's policy step runs while another group's env step (physics, observations,
+        rewards) runs in a worker thread (envs with `step_group`; 1 = whole-batch steps).
+    collect_torch_threads : int, default 1
+        Torch intra-op threads during collection (the update uses `num_threads`). One thread:
+        the batched policy step is small, and a second OpenMP thread spin-waits on the cores
+        the physics threads need (collection fell 2-10x under load with 2).
     model, ppo : ModelConfig, PPOConfig
     """
 
@@ -153,6 +161,8 @@ class TrainConfig:
     seed: int = 0
     num_threads: int = 2
     save_every: int = 50
+    env_groups: int = 1
+    collect_torch_threads: int = 1
     model: ModelConfig = field(default_factory=ModelConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
 

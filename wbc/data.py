@@ -199,12 +199,17 @@ class AdaptiveSampler:
         start = np.minimum(first + (rng.random(n) * span).astype(np.int64), self.lib.clip_length[clip] - 2)
         return clip, np.maximum(start, 0)
 
-    def update(self, failed_clip: np.ndarray, failed_frame: np.ndarray) -> None:
-        """One control step: decay every bin and add the failures of this step at their bins."""
+    def update(self, failed_clip: np.ndarray, failed_frame: np.ndarray, decay: bool = True) -> None:
+        """One control step: decay every bin and add the failures of this step at their bins.
+
+        `decay=False` only adds (the later env groups of a control step stepped group by group)."""
         counts = np.zeros_like(self.failure_ema)
         if len(failed_clip):
             np.add.at(counts, self.bin_of(np.asarray(failed_clip), np.asarray(failed_frame)), 1.0)
-        self.failure_ema = (1.0 - self.alpha) * self.failure_ema + self.alpha * counts
+        if decay:
+            self.failure_ema = (1.0 - self.alpha) * self.failure_ema + self.alpha * counts
+        else:
+            self.failure_ema = self.failure_ema + self.alpha * counts
 
     def state_dict(self) -> dict:
         return {"failure_ema": self.failure_ema.tolist()}  # plain floats: safe for torch.load(weights_only=True)

@@ -184,6 +184,7 @@ class TrackingEnv:
                     "cvel": np.zeros((n, nb, 6)), "com": np.zeros((n, 3)), "acc": np.zeros((n, 3)),
                     "undesired": np.zeros(n, np.int64), "foot": np.zeros((n, 2), bool)}
         self.targets = np.zeros((n, 29))
+        self._pending: dict = {}          # (lo, hi) -> physics futures of a group step in flight
 
     # --- reference ----------------------------------------------------------------------------
 
@@ -276,12 +277,15 @@ class TrackingEnv:
         return Observations(prop=prop, prev_action=self.prev_action[sel].astype(np.float32), ref=ref,
                             ref_clean=ref_clean, critic=critic)
 
-    def _push_history(self, prop: np.ndarray, ids=None) -> None:
-        if ids is None:
-            h = self.history
+    def _push_history(self, prop: np.ndarray, ids=None, shift: bool = False) -> None:
+        """shift: append `prop` to the history of envs `ids` (all when None); otherwise fill the
+        whole history of `ids` with it (reset)."""
+        if ids is None or shift:
+            sel = slice(None) if ids is None else ids
+            h = self.history[sel]
             h[:, :-1] = h[:, 1:]
             h[:, -1, :self.prop_dim] = prop
-            h[:, -1, self.prop_dim:] = self.prev_action
+            h[:, -1, self.prop_dim:] = self.prev_action[sel]
         else:
             self.history[ids, :, :self.prop_dim] = prop[:, None]
             self.history[ids, :, self.prop_dim:] = self.prev_action[ids, None]
@@ -356,24 +360,26 @@ class TrackingEnv:
 
     # --- step ---------------------------------------------------------------------------------
 
-    def _events(self) -> None:
+    def _events(self, lo: int = 0, hi: int | None = None) -> None:
+        """Timers and event draws of envs [lo, hi) (all envs by default)."""
         cfg, rng = self.cfg, self.rng
         if not cfg.randomize:
             return
-        self.push_timer -= 1
-        push = np.where(self.push_timer <= 0)[0]
+        sl = slice(lo, hi)
+        self.push_timer[sl] -= 1
+        push = np.where(self.push_timer[sl] <= 0)[0] + lo
         if len(push):
             dv = dr.push_velocity(rng, len(push), cfg)
             for j, i in enumerate(push):
                 self.datas[i].qvel[:6] += dv[j]
             self.push_timer[push] = dr.interval_steps(rng, len(push), cfg.push_interval, DT)
-        self.force_timer -= 1
-        force = np.where(self.force_timer <= 0)[0]
+        self.force_timer[sl] -= 1
+        force = np.where(self.force_timer[sl] <= 0)[0] + lo
         if len(force):
             self.wrench[force] = dr.external_wrench(rng, len(force), cfg)
             self.force_timer[force] = dr.interval_steps(rng, len(force), cfg.force_interval, DT)
-        self.mask_timer -= 1
-        mask = np.where(self.mask_timer <= 0)[0]
+        self.mask_timer[sl] -= 1
+        mask = np.where(self.mask_timer[sl] <= 0)[0] + lo
         if len(mask):
             self.mask[mask] = dr.root_translation_mask(rng, len(mask), cfg.mask_prob)
             self.mask_timer[mask] = dr.interval_steps(rng, len(mask), cfg.mask_interval, DT)
@@ -382,49 +388,118 @@ class TrackingEnv:
         actions = np.asarray(actions, np.float64)
         if actions.shape != (self.num_envs, self.num_actions):
             raise ValueError(f"actions shape {actions.shape}, expected {(self.num_envs, self.num_actions)}")
+        return self._step_range(actions, 0, self.num_envs)
+
+    def step_group(self, actions: np.ndarray, lo: int, hi: int) -> StepResult:
+        """Step only envs [lo, hi) (a contiguous group): `step_begin` then `step_end`."""
+        self.step_begin(actions, lo, hi)
+        return self.step_end(lo, hi)
+
+    def step_begin(self, actions: np.ndarray, lo: int, hi: int) -> None:
+        """Start the step of the env group [lo, hi): actions, event timers, and the physics of the
+        group submitted to the worker threads (returns without waiting, so that the caller can
+        compute the next group's actions meanwhile). `step_end(lo, hi)` finishes it.
+
+        Split-batch pipelining: begin A, begin B (the policy of B runs while A's physics does),
+        then `step_end(0, N)` finishes all envs in one pass (or per group: then the ends of a
+        control step must come in ascending order, each env once; the sampler's per-step decay
+        happens with the range that starts at env 0). Per env the same physics, observations and
+        rewards as `step`; event draws happen per group, so the random stream differs from
+        whole-batch `step` calls (deterministic for a fixed schedule)."""
+        actions = np.asarray(actions, np.float64)
+        if not 0 <= lo < hi <= self.num_envs or actions.shape != (hi - lo, self.num_actions):
+            raise ValueError(f"group [{lo}, {hi}) with actions {actions.shape} does not fit {self.num_envs} envs")
         if not self.started:
             raise RuntimeError("call reset() before step()")
-        self.prev_action, self.action = self.action, np.nan_to_num(actions)
-        self.targets = self.default_pose + self.joint_offset + self.action_scale * self.action
-        self._events()
-        self._map(self._physics_chunk, np.arange(self.num_envs))
-        self.frame += 1
-        self.episode_step += 1
-        s = self._track_state()
+        if (lo, hi) in self._pending:
+            raise RuntimeError(f"env group [{lo}, {hi}) already has a step in flight")
+        sl = slice(lo, hi)
+        self.prev_action[sl] = self.action[sl]
+        self.action[sl] = np.nan_to_num(actions)
+        self.targets[sl] = self.default_pose + self.joint_offset[sl] + self.action_scale * self.action[sl]
+        self._events(lo, hi)
+        self._pending[(lo, hi)] = self._submit(self._physics_chunk, np.arange(lo, hi))
+
+    def step_end(self, lo: int, hi: int) -> StepResult:
+        """Wait for the physics of the groups begun inside [lo, hi) (one group, or several, e.g.
+        all envs); observations, rewards, terminations and resets of envs [lo, hi) in one
+        vectorized pass. The result is of those envs (`info['done_ids']` local to [lo, hi))."""
+        keys = [key for key in self._pending if lo <= key[0] and key[1] <= hi]
+        if sum(b - a for a, b in keys) != hi - lo:
+            raise RuntimeError(f"step_end({lo}, {hi}): not every env of the range has a step in flight")
+        for key in keys:
+            for f in self._pending.pop(key):
+                f.result()
+        return self._finish_range(lo, hi)
+
+    def drain(self) -> None:
+        """Wait for every group step in flight and drop it (after an error in the caller)."""
+        pending, self._pending = self._pending, {}
+        for futures in pending.values():
+            for f in futures:
+                f.exception()
+
+    def _submit(self, fn, ids) -> list:
+        chunks = [c for c in np.array_split(np.asarray(ids), self.num_threads) if len(c)]
+        if self.pool is None:
+            for c in chunks:
+                fn(c)
+            return []
+        return [self.pool.submit(fn, c) for c in chunks]
+
+    def _step_range(self, actions: np.ndarray, lo: int, hi: int) -> StepResult:
+        sl = slice(lo, hi)
+        if not self.started:
+            raise RuntimeError("call reset() before step()")
+        self.prev_action[sl] = self.action[sl]
+        self.action[sl] = np.nan_to_num(actions)
+        self.targets[sl] = self.default_pose + self.joint_offset[sl] + self.action_scale * self.action[sl]
+        self._events(lo, hi)
+        self._map(self._physics_chunk, np.arange(lo, hi))
+        return self._finish_range(lo, hi)
+
+    def _finish_range(self, lo: int, hi: int) -> StepResult:
+        sl = slice(lo, hi)
+        whole = lo == 0 and hi == self.num_envs
+        self.frame[sl] += 1
+        self.episode_step[sl] += 1
+        s = self._track_state(None if whole else sl)
         h_err, g_err = anchor_height_error(s), gravity_z_error(s)
-        self.gate = recovery_gate(h_err, g_err, self.thresholds.get("anchor_height", 0.25),
-                                  self.thresholds.get("orientation", 0.8))
-        reward, terms = compute_rewards(s, self.reward_table, tuple(self.cfg.gated_rewards), self.gate, DT)
+        gate = recovery_gate(h_err, g_err, self.thresholds.get("anchor_height", 0.25),
+                             self.thresholds.get("orientation", 0.8))
+        self.gate[sl] = gate
+        reward, terms = compute_rewards(s, self.reward_table, tuple(self.cfg.gated_rewards), gate, DT)
         failed, parts = failures(s, self.thresholds)
-        self.recovered |= self.gate > self.cfg.recovered_gate
+        self.recovered[sl] |= gate > self.cfg.recovered_gate
         recovery_steps = int(round(self.cfg.recovery_seconds / DT))
-        failed = np.where(self.recovered, failed, self.episode_step >= recovery_steps)
-        sim_bad = ~np.isfinite(self.buf["qpos"]).all(axis=1) | ~np.isfinite(reward)
+        failed = np.where(self.recovered[sl], failed, self.episode_step[sl] >= recovery_steps)
+        sim_bad = ~np.isfinite(self.buf["qpos"][sl]).all(axis=1) | ~np.isfinite(reward)
         failed |= sim_bad
         reward = np.where(sim_bad, 0.0, reward).astype(np.float32)
-        truncated = ~failed & (time_out(self.episode_step, self.max_steps) |
-                               clip_end(self.frame, self.library.clip_length[self.clip] - 1))
-        self.episode_return += reward
-        fail_ids = np.where(failed)[0]
-        self.sampler.update(self.clip[fail_ids], self.frame[fail_ids])
-        prop = self._prop()
-        self._push_history(prop)
-        obs = self._observe(s, prop)          # every env; rows of envs that end now are their final obs
-        done = np.where(failed | truncated)[0]
-        info: dict = {"reward_terms": terms, "terminations": parts, "gate": self.gate.astype(np.float32).copy()}
+        truncated = ~failed & (time_out(self.episode_step[sl], self.max_steps) |
+                               clip_end(self.frame[sl], self.library.clip_length[self.clip[sl]] - 1))
+        self.episode_return[sl] += reward
+        fail_ids = np.where(failed)[0] + lo
+        self.sampler.update(self.clip[fail_ids], self.frame[fail_ids], decay=lo == 0)
+        prop = self._prop(None if whole else sl)
+        self._push_history(prop, None if whole else sl, shift=True)
+        obs = self._observe(s, prop, ids=None if whole else sl)   # rows of envs that end now are their final obs
+        local = np.where(failed | truncated)[0]
+        done = local + lo
+        info: dict = {"reward_terms": terms, "terminations": parts, "gate": gate.astype(np.float32)}
         if len(done):
-            info["final_obs"] = obs[done]
-            info["done_ids"] = done
+            info["final_obs"] = obs[local]
+            info["done_ids"] = local
             info["episode"] = {"return": self.episode_return[done].copy(),
                                "length": self.episode_step[done].copy(),
-                               "failed": failed[done].copy(), "clip": self.clip[done].copy()}
+                               "failed": failed[local].copy(), "clip": self.clip[done].copy()}
             self._update_fall_curriculum(done)
             self._reset_envs(done)
             prop_new = self._prop(done)
             self._push_history(prop_new, done)
             new = self._observe(self._track_state(done), prop_new, ids=done)
             for name in ("prop", "prev_action", "ref", "ref_clean", "critic"):
-                getattr(obs, name)[done] = getattr(new, name)
+                getattr(obs, name)[local] = getattr(new, name)
         return StepResult(obs=obs, reward=reward, terminated=failed, truncated=truncated, info=info)
 
     def _update_fall_curriculum(self, done: np.ndarray) -> None:

@@ -54,54 +54,81 @@ class PPO:
         self.storage = RolloutStorage(num_envs, cfg.num_steps, model.cfg)
         self.cache = KVCache.empty(model.cfg, num_envs)
         self.episode_start = torch.zeros(num_envs, dtype=torch.bool)
+        self.groups: list[slice] | None = None
 
     # -- collection ------------------------------------------------------------------------
-    def start_rollout(self) -> None:
+    def start_rollout(self, groups: list[slice] | None = None) -> None:
+        """Begin a rollout. With `groups` (contiguous env slices covering all envs) the envs are
+        collected group by group (`act(obs, g)` / `process_step(result, g)`), each group with its
+        own KV cache and step counter, so that one group's policy step can overlap another
+        group's physics; `finish_rollout` merges the caches back."""
         self.storage.start(self.cache)
+        self.groups = groups
+        if groups is not None:
+            c = self.cache
+            self.group_cache = [KVCache(c.k[:, g], c.v[:, g], c.valid[g], c.pos[g]) for g in groups]
+            self.group_step = [0] * len(groups)
+
+    def _group(self, group):
+        if group is None:
+            return slice(None), self.cache, self.storage.step
+        return self.groups[group], self.group_cache[group], self.group_step[group]
 
     @torch.no_grad()
-    def act(self, obs) -> np.ndarray:
-        """Sample actions for `obs` (an `Observations`); stores everything the update needs."""
+    def act(self, obs, group: int | None = None) -> np.ndarray:
+        """Sample actions for `obs` (an `Observations`, of group `group`'s envs when given);
+        stores everything the update needs."""
         m = self.model
+        envs, cache, step = self._group(group)
         prop, ref, ref_clean, critic, prev_action = _tensors(
             obs.prop, obs.ref, obs.ref_clean, obs.critic, obs.prev_action)
         prop_n, ref_n = m.normalize(prop, ref, update=True)
         ref_clean_n = m.normalize_ref(ref_clean)
         critic_n = self.critic.normalize(critic, update=True)
         z = m.encode(ref_n)
-        positions = self.cache.pos.clone()
-        out, self.cache = m.core_step(prop_n, prev_action, z, self.cache)
+        positions = cache.pos.clone()
+        out, cache = m.core_step(prop_n, prev_action, z, cache)
         std = torch.exp(m.log_std).expand_as(out.action_mean)
         noise = torch.randn(out.action_mean.shape, generator=self.generator)
         actions = out.action_mean + std * noise
-        self.storage.add(prop=prop_n, ref=ref_n, ref_clean=ref_clean_n, prev_action=prev_action,
+        self.storage.add(envs=envs, step=step,
+                         prop=prop_n, ref=ref_n, ref_clean=ref_clean_n, prev_action=prev_action,
                          critic=critic_n, actions=actions, action_mean=out.action_mean,
                          action_std=std, log_probs=gaussian_log_prob(actions, out.action_mean, std),
-                         values=self.critic(critic_n), episode_start=self.episode_start,
+                         values=self.critic(critic_n), episode_start=self.episode_start[envs],
                          positions=positions)
         return actions.numpy()
 
     @torch.no_grad()
-    def process_step(self, result) -> None:
+    def process_step(self, result, group: int | None = None) -> None:
         """Store reward and done flags of an env step; clear the caches of envs that reset."""
-        t = self.storage.step
+        envs, cache, t = self._group(group)
         terminated = torch.as_tensor(np.asarray(result.terminated), dtype=torch.bool)
         truncated = torch.as_tensor(np.asarray(result.truncated), dtype=torch.bool)
         rewards = torch.as_tensor(np.asarray(result.reward), dtype=torch.float32).clone()
-        rewards += self.cfg.gamma * self.storage.values[:, t] * truncated.float()   # timeout bootstrap
+        rewards += self.cfg.gamma * self.storage.values[envs, t] * truncated.float()   # timeout bootstrap
         dones = terminated | truncated
-        self.storage.add(rewards=rewards, dones=dones)
-        self.storage.advance()
+        self.storage.add(envs=envs, step=t, rewards=rewards, dones=dones)
+        if group is None:
+            self.storage.advance()
+        else:
+            self.group_step[group] += 1
         if dones.any():
-            self.cache.reset(dones)
+            cache.reset(dones)
         # A reset inside the segment starts a new episode at the next frame; at a rollout boundary
         # the (now cleared) prefix already separates the episodes.
-        self.episode_start = dones.clone() if self.storage.step < self.storage.num_steps else \
-            torch.zeros_like(dones)
+        self.episode_start[envs] = dones if t + 1 < self.storage.num_steps else torch.zeros_like(dones)
 
     @torch.no_grad()
     def finish_rollout(self, obs) -> None:
         """Bootstrap from the observation after the last step; compute GAE."""
+        if self.groups is not None:
+            assert all(s == self.storage.num_steps for s in self.group_step), "rollout not complete"
+            caches = self.group_cache
+            self.cache = KVCache(torch.cat([c.k for c in caches], 1), torch.cat([c.v for c in caches], 1),
+                                 torch.cat([c.valid for c in caches]), torch.cat([c.pos for c in caches]))
+            self.storage.step = self.storage.num_steps
+            self.groups = self.group_cache = None
         prop, ref, critic = _tensors(obs.prop, obs.ref, obs.critic)
         prop_n, ref_n = self.model.normalize(prop, ref)
         last_values = self.critic(self.critic.normalize(critic))

@@ -65,10 +65,12 @@ class RolloutStorage:
         self.prefix = cache.clone()
         self.step = 0
 
-    def add(self, **fields: torch.Tensor) -> None:
-        """Store the per-env tensors of the current step (names as the attributes)."""
+    def add(self, envs: slice = slice(None), step: int | None = None, **fields: torch.Tensor) -> None:
+        """Store the per-env tensors of the current step (names as the attributes); `envs` and
+        `step` select a group of envs and its own step (split-batch collection)."""
+        t = self.step if step is None else step
         for name, value in fields.items():
-            getattr(self, name)[:, self.step] = value
+            getattr(self, name)[envs, t] = value
 
     def advance(self) -> None:
         self.step += 1

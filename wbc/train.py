@@ -65,27 +65,71 @@ class Trainer:
         if self.obs is None:
             self.obs = self.env.reset()
         ppo, env = self.ppo, self.env
-        ppo.start_rollout()
+        n, steps_per_env = env.num_envs, self.cfg.ppo.num_steps
+        groups = self._groups()
+        torch_threads = torch.get_num_threads()
+        torch.set_num_threads(max(1, int(getattr(self.cfg, "collect_torch_threads", torch_threads))))
         t0 = time.perf_counter()
-        rewards, terms = [], {}
-        for _ in range(self.cfg.ppo.num_steps):
-            result = env.step(ppo.act(self.obs))
-            ppo.process_step(result)
-            self.obs = result.obs
-            rewards.append(float(np.mean(result.reward)))
+        reward_sum, terms = 0.0, {}
+
+        def absorb(result):
+            nonlocal reward_sum
+            reward_sum += float(np.sum(result.reward))
             for name, value in (result.info.get("reward_terms") or {}).items():
-                terms[name] = terms.get(name, 0.0) + float(np.mean(value))
+                terms[name] = terms.get(name, 0.0) + float(np.sum(value))
             episode = result.info.get("episode") or {}
             self.episodes["return"].extend(np.asarray(episode.get("return", []), float).tolist())
             self.episodes["length"].extend(np.asarray(episode.get("length", []), float).tolist())
+
+        try:
+            self._rollout(groups, absorb)
+        finally:
+            torch.set_num_threads(torch_threads)
         ppo.finish_rollout(self.obs)
         seconds = time.perf_counter() - t0
-        steps = self.cfg.ppo.num_steps * env.num_envs
+        steps = steps_per_env * n
         self.total_steps += steps
         stats = {"collect/seconds": seconds, "collect/steps_per_s": steps / seconds,
-                 "reward/mean_step": float(np.mean(rewards))}
-        stats.update({f"reward_terms/{k}": v / self.cfg.ppo.num_steps for k, v in terms.items()})
+                 "reward/mean_step": reward_sum / steps}
+        stats.update({f"reward_terms/{k}": v / steps for k, v in terms.items()})
         return stats
+
+    def _rollout(self, groups, absorb) -> None:
+        ppo, env, steps_per_env = self.ppo, self.env, self.cfg.ppo.num_steps
+        if groups is None:
+            ppo.start_rollout()
+            for _ in range(steps_per_env):
+                result = env.step(ppo.act(self.obs))
+                ppo.process_step(result)
+                absorb(result)
+                self.obs = result.obs
+            return
+        # split-batch pipelining: the physics of group k runs in the env's worker threads while
+        # the main thread computes the actions of group k + 1; then one vectorized pass finishes
+        # the step of all envs. The schedule is fixed, so the env's random stream is deterministic.
+        ppo.start_rollout(groups)
+        obs, n = self.obs, env.num_envs
+        try:
+            for _ in range(steps_per_env):
+                for k, g in enumerate(groups):
+                    env.step_begin(ppo.act(obs[g], k), g.start, g.stop)
+                result = env.step_end(0, n)
+                for k, g in enumerate(groups):
+                    ppo.process_step(_group_result(result, g), k)
+                absorb(result)
+                obs = result.obs
+        except BaseException:
+            env.drain()                         # never leave physics running on an error
+            raise
+        self.obs = obs
+
+    def _groups(self) -> list[slice] | None:
+        """Contiguous env groups for split-batch collection, or None (whole-batch steps)."""
+        k, n = int(getattr(self.cfg, "env_groups", 1)), self.env.num_envs
+        if k < 2 or n < k or not hasattr(self.env, "step_begin"):
+            return None
+        bounds = np.linspace(0, n, k + 1).round().astype(int)
+        return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
 
     def iterate(self) -> dict:
         t0 = time.perf_counter()
@@ -195,6 +239,12 @@ class Trainer:
             self.obs = fresh
             self.ppo.cache = KVCache.empty(self.cfg.model, self.env.num_envs)
             self.ppo.episode_start[:] = False
+
+
+def _group_result(result, g: slice):
+    """The rewards and done flags of envs `g` of a step result (what `PPO.process_step` reads)."""
+    return type(result)(obs=None, reward=result.reward[g], terminated=result.terminated[g],
+                        truncated=result.truncated[g])
 
 
 def _mean(values) -> float:
