@@ -12,7 +12,8 @@ from terrainforge.synth.terrain import CATEGORIES  # noqa: E402
 
 # a seed known to be clean for each family (the bench itself retries seed + 1000 k)
 FAST_SEEDS = {"box": 4, "stairs_up": 1, "adjacent_heights": 1, "table_push": 1, "under_table": 5, "seat": 1,
-              "stairs_down": 1, "kneel_platform": 0}
+              "stairs_down": 1, "kneel_platform": 0,
+              "lie_platform": 1}
 BACKREST_SEED = 3   # a `seat` seed with a backrest
 
 
@@ -113,6 +114,18 @@ def test_kneel_platform_shins_rest_on_it_toes_pivot():
     for c, pts in zip(shins + pivots, _contact_points(m.qpos, shins + pivots)):
         assert np.ptp(pts, axis=0).max() < 0.002
         assert c["last_frame"] - c["first_frame"] + 1 >= 50                # kneels >= 1 s
+
+
+def test_lie_platform_pelvis_and_back_rest_on_it():
+    m, t = FAMILIES["lie_platform"].generate(FAST_SEEDS["lie_platform"])
+    assert t.meta["roles"] == ["bench"] and t.boxes[0].category == "chair"
+    assert -0.005 <= t.meta["min_clearance"][0] <= 0.0
+    assert t.meta["recline_pitch"] < -0.8                            # lying back, not just reclined
+    lying = {c["link"]: c for c in t.meta["contacts"] if c["link"] in ("pelvis", "torso")}
+    assert set(lying) == {"pelvis", "torso"}
+    assert all(c["last_frame"] - c["first_frame"] + 1 >= 50 for c in lying.values())   # lies >= 1 s
+    feet = [c for c in t.meta["contacts"] if c["link"].endswith("_foot")]
+    assert all(c["support"] == "floor" for c in feet)
 
 
 def test_check_clip_rejects_penetration():
