@@ -30,8 +30,8 @@ class FitParams:
     by side on one tread leave too little empty space to be split).
     max_depth: deepest recursion; slab_thickness: depth (m) of non-horizontal boxes;
     min_points: smallest part a split may leave.
-    seat_links: links that sit; a horizontal support touched only by one side's seat links is
-        dropped (a raised leg pausing in mid-air)."""
+    seat_links: links that sit; a horizontal support touched only by seat links must be touched
+        by both sides' hips or thighs (else a raised leg pausing, or a post under the pelvis)."""
 
     up_cos: float = 0.8
     level_band: float = 0.015
@@ -137,13 +137,14 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
 
 
 def one_sided_seat(fit: BoxFit, contacts: Contacts, params: FitParams) -> bool:
-    """A horizontal support touched only by one hip or thigh: a raised leg that paused, not a
-    seat (sitting puts the pelvis or both sides down)."""
+    """A horizontal support touched only by the pelvis or by one hip or thigh: a raised leg that
+    paused, or a post under the crotch of a kneeling or landing body, not a seat (sitting puts
+    both hips down: on the G1's proxies they hang below the pelvis sphere once the hips flex)."""
     names = {contacts.link_names[k] for k in contacts.link[fit.members]}
     if not fit.horizontal or not all(n.endswith(params.seat_links) for n in names):
         return False
     sides = {n.split("_")[0] for n in names if n.startswith(("left_", "right_"))}
-    return not any(n.endswith("pelvis") for n in names) and len(sides) < 2
+    return len(sides) < 2
 
 
 def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,

@@ -41,7 +41,8 @@ EXTRA_VOLUMES: dict[str, tuple[tuple[tuple[float, float, float], tuple[float, fl
 class ReplayParams:
     """spacing: mean distance between surface samples (m) on most links.
     fine_spacing: the same on `fine_links`, whose contacts with supports are lines or small patches
-        on the capsule proxies (soles on treads; hips and thighs on a seat; palms on a table).
+        on the capsule proxies (soles on treads; hips and thighs on a seat; palms on a table;
+        shins on a kneeling pad).
     seed: seed of the sample placement (fixed so that runs are reproducible).
     capped_links: links whose capsule end caps are sampled; elsewhere a cap is where one proxy of a
         limb joins the next (inside the real limb), so only the cylinder side is sampled."""
@@ -49,7 +50,8 @@ class ReplayParams:
     spacing: float = 0.03
     fine_spacing: float = 0.012
     fine_links: tuple = ("left_foot", "right_foot", "pelvis", "left_hip", "right_hip",
-                         "left_thigh", "right_thigh", "left_hand", "right_hand")
+                         "left_thigh", "right_thigh", "left_hand", "right_hand",
+                         "left_shin", "right_shin")
     seed: int = 0
     capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand", "left_hip", "right_hip")
 
