@@ -53,7 +53,7 @@ class ContactParams:
     min_duration: float = 0.15
     initial_band: float = 0.02
     upward_links: tuple = ("foot", "shin", "thigh", "hip", "pelvis")
-    upward_cos: float = 0.7
+    upward_cos: float = 0.8
     carried_links: tuple = ("hand", "forearm", "torso")
     carried_decel: float = 1.5
     carried_min_duration: float = 0.4
