@@ -76,12 +76,20 @@ class RunningNorm(nn.Module):
         return ((x - self.mean) / torch.sqrt(self.var + self.eps)).clamp(-self.clip, self.clip)
 
 
-def rotary(x: torch.Tensor, pos: torch.Tensor, base: float) -> torch.Tensor:
-    """Rotate (N, H, T, D) queries/keys by integer positions (N, T) (rotate-half convention)."""
-    half = x.shape[-1] // 2
-    inv_freq = base ** (-torch.arange(half, dtype=torch.float64, device=x.device) / half)
+def rotary_tables(pos: torch.Tensor, dim: int, base: float, dtype=torch.float32):
+    """cos and sin (N, 1, T, dim / 2) of the rotary angles of integer positions (N, T), computed
+    in float64 (long episodes stay accurate); shared by every layer's queries and keys."""
+    half = dim // 2
+    inv_freq = base ** (-torch.arange(half, dtype=torch.float64, device=pos.device) / half)
     angle = pos.to(torch.float64)[:, None, :, None] * inv_freq          # (N, 1, T, half)
-    cos, sin = torch.cos(angle).to(x.dtype), torch.sin(angle).to(x.dtype)
+    return torch.cos(angle).to(dtype), torch.sin(angle).to(dtype)
+
+
+def rotary(x: torch.Tensor, pos: torch.Tensor, base: float, tables=None) -> torch.Tensor:
+    """Rotate (N, H, T, D) queries/keys by integer positions (N, T) (rotate-half convention);
+    `tables` = rotary_tables(pos, D, base) when already computed."""
+    half = x.shape[-1] // 2
+    cos, sin = tables if tables is not None else rotary_tables(pos, x.shape[-1], base, x.dtype)
     x1, x2 = x[..., :half], x[..., half:]
     return torch.cat([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1)
 
@@ -195,24 +203,24 @@ class Attention(nn.Module):
         self.qkv = nn.Linear(width, 3 * width)
         self.out = nn.Linear(width, width)
 
-    def forward(self, x, prefix_k, prefix_v, mask, pos):
+    def forward(self, x, prefix_k, prefix_v, mask, pos, tables=None):
         """x (N, T, C); prefix k/v (N, H, P, D); mask (N, 1, T, P + T); pos (N, T).
 
         Returns the output (N, T, C).
         """
         n, t, c = x.shape
         q, k, v = self.qkv(x).view(n, t, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
-        q, k = rotary(q, pos, self.rope_base), rotary(k, pos, self.rope_base)
+        q, k = rotary(q, pos, self.rope_base, tables), rotary(k, pos, self.rope_base, tables)
         keys, values = torch.cat([prefix_k, k], dim=2), torch.cat([prefix_v, v], dim=2)
         y = F.scaled_dot_product_attention(q, keys, values, attn_mask=mask)
         return self.out(y.transpose(1, 2).reshape(n, t, c))
 
-    def step(self, x, k_buf, v_buf, lo, t, mask, pos):
+    def step(self, x, k_buf, v_buf, lo, t, mask, pos, tables=None):
         """One frame (N, 1, C): write its keys/values into slot t of the buffers (N, H, S, D) and
         attend over slots [lo, t]."""
         n, _, c = x.shape
         q, k, v = self.qkv(x).view(n, 1, 3, self.heads, self.head_dim).permute(2, 0, 3, 1, 4)
-        q, k = rotary(q, pos, self.rope_base), rotary(k, pos, self.rope_base)
+        q, k = rotary(q, pos, self.rope_base, tables), rotary(k, pos, self.rope_base, tables)
         k_buf[:, :, t:t + 1] = k
         v_buf[:, :, t:t + 1] = v
         y = F.scaled_dot_product_attention(q, k_buf[:, :, lo:t + 1], v_buf[:, :, lo:t + 1], attn_mask=mask)
@@ -229,12 +237,12 @@ class Block(nn.Module):
         self.ffn = nn.Sequential(nn.Linear(cfg.width, cfg.ffn_ratio * cfg.width), nn.GELU(),
                                  nn.Linear(cfg.ffn_ratio * cfg.width, cfg.width))
 
-    def forward(self, x, prefix_k, prefix_v, mask, pos):
-        x = x + self.attn(self.ln1(x), prefix_k, prefix_v, mask, pos)
+    def forward(self, x, prefix_k, prefix_v, mask, pos, tables=None):
+        x = x + self.attn(self.ln1(x), prefix_k, prefix_v, mask, pos, tables)
         return x + self.ffn(self.ln2(x))
 
-    def step(self, x, k_buf, v_buf, lo, t, mask, pos):
-        x = x + self.attn.step(self.ln1(x), k_buf, v_buf, lo, t, mask, pos)
+    def step(self, x, k_buf, v_buf, lo, t, mask, pos, tables=None):
+        x = x + self.attn.step(self.ln1(x), k_buf, v_buf, lo, t, mask, pos, tables)
         return x + self.ffn(self.ln2(x))
 
 
@@ -315,8 +323,9 @@ class BehaviorWorldModel(nn.Module):
         t, lo = cache.end, cache.end - cache.w1
         cache.valid_buf[:, t] = True
         mask = cache.valid_buf[:, lo:t + 1][:, None, None]
+        tables = rotary_tables(pos, self.cfg.width // self.cfg.num_heads, self.cfg.rope_base, h.dtype)
         for i, block in enumerate(self.blocks):
-            h = block.step(h, cache.k_buf[i], cache.v_buf[i], lo, t, mask, pos)
+            h = block.step(h, cache.k_buf[i], cache.v_buf[i], lo, t, mask, pos, tables)
         cache.end += 1
         cache.pos += 1
         return self._heads(h[:, 0]), cache
@@ -332,8 +341,9 @@ class BehaviorWorldModel(nn.Module):
             positions = segment_positions(prefix.pos, episode_start)
         h = self.input(torch.cat([prop, prev_action, z], dim=-1))
         mask = sequence_mask(prefix.valid, episode_start, self.cfg.window)
+        tables = rotary_tables(positions, self.cfg.width // self.cfg.num_heads, self.cfg.rope_base, h.dtype)
         for i, block in enumerate(self.blocks):
-            h = block(h, prefix.k[i].detach(), prefix.v[i].detach(), mask, positions)
+            h = block(h, prefix.k[i].detach(), prefix.v[i].detach(), mask, positions, tables)
         return self._heads(h)
 
     # -- training-only branch --------------------------------------------------------------

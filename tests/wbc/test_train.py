@@ -78,12 +78,26 @@ def test_cli_reports_missing_and_wrong_datasets_without_traceback(tmp_path):
 
 # ------------------------------------------------------------------------------ real env --
 
-def _standing_dataset(path, seconds=4.0):
+def _standing_dataset(path, seconds=4.0, pose="zero"):
+    """A standing clip: the G1's zero pose (straight legs, root 0.793 m) or, with
+    pose="knees_bent", the env's default stance with its feet on the floor."""
     from terrainforge.dataset import ClipRecord, write_dataset
     frames = int(seconds * 50)
     qpos = np.zeros((frames, 36), np.float32)
     qpos[:, 2] = 0.793
     qpos[:, 3] = 1.0
+    if pose != "zero":
+        import mujoco
+        from wbc.robot_sim import build_scene, default_joint_pose, lowest_collision_z
+        layout = build_scene()
+        data = mujoco.MjData(layout.model)
+        q = np.zeros(layout.model.nq)
+        q[2], q[3] = 0.793, 1.0
+        q[layout.joint_qpos] = default_joint_pose(pose)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(layout.model, data)
+        qpos[:, 7:] = default_joint_pose(pose)
+        qpos[:, 2] = 0.793 - lowest_collision_z(layout.model, data, layout.robot_collision_geoms)
     record = ClipRecord(clip_id="stand", source="stand.npz", qpos=qpos, floor_z=0.0, category="none")
     write_dataset([record], path, parameters={}, robot_hash="")
     return path
@@ -145,7 +159,12 @@ def test_resume_is_exact_on_the_real_env(tmp_path):
 @pytest.mark.slow
 def test_learning_on_standing_clip(tmp_path):
     """Tiny preset, short standing clip: return and episode length rise clearly in a few CPU minutes."""
-    data = _standing_dataset(tmp_path / "stand.parquet", seconds=10.0)
+    # The env's default stance (knees bent), not the zero pose: holding the zero pose needs
+    # actions of -1.4 to -1.9 (normalized) on knees and elbows, and with zero actions the PD sag
+    # lifts the wrists 0.22-0.25 m off that reference, so 94 % of episodes end on the
+    # end-effector-height termination within 0.36 s whatever the noise (episode length 13-18
+    # steps); 80 small iterations then cannot show learning.
+    data = _standing_dataset(tmp_path / "stand.parquet", seconds=10.0, pose="knees_bent")
     # defaults throughout (initial action std 1.0)
     trainer = train(data, tmp_path / "run", preset_name="tiny", num_envs=32, iterations=80, seed=0,
                     num_threads=2, save_every=1000, quiet=True, log=lambda s: None)
