@@ -153,6 +153,11 @@ class TrainConfig:
         Torch intra-op threads during collection (the update uses `num_threads`). One thread:
         the batched policy step is small, and a second OpenMP thread spin-waits on the cores
         the physics threads need (collection fell 2-10x under load with 2).
+    update_torch_threads : int, default 1
+        Torch intra-op threads of the PPO update (0: `num_threads`). Measured on the shared
+        2-core machine, tiny preset, 64 envs: 2 threads 0.32 s per update when the machine is
+        quiet, but 2-11 s when other jobs load it (OpenMP threads spinning on oversubscribed
+        cores); 1 thread 0.42-0.47 s under the same load.
     model, ppo : ModelConfig, PPOConfig
     """
 
@@ -163,6 +168,7 @@ class TrainConfig:
     save_every: int = 50
     env_groups: int = 1
     collect_torch_threads: int = 1
+    update_torch_threads: int = 1
     model: ModelConfig = field(default_factory=ModelConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
 

@@ -135,7 +135,12 @@ class Trainer:
         t0 = time.perf_counter()
         stats = self.collect()
         t1 = time.perf_counter()
-        stats.update(self.ppo.update())
+        threads = torch.get_num_threads()
+        torch.set_num_threads(max(1, int(getattr(self.cfg, "update_torch_threads", 0)) or threads))
+        try:
+            stats.update(self.ppo.update())
+        finally:
+            torch.set_num_threads(threads)
         t2 = time.perf_counter()
         self.iteration += 1
         steps = self.cfg.ppo.num_steps * self.env.num_envs
