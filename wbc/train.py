@@ -305,11 +305,13 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
           num_envs: int | None = None, iterations: int = 1000, resume: bool = False,
           seed: int | None = None, num_threads: int = 2, save_every: int = 50, quiet: bool = False,
           env_factory: Callable | None = None, log: Callable[[str], None] = print,
-          model_overrides: dict | None = None, ppo_overrides: dict | None = None) -> Trainer:
+          model_overrides: dict | None = None, ppo_overrides: dict | None = None,
+          env_groups: int | None = None) -> Trainer:
     """Train (or with `resume`, continue) a run in `out` up to `iterations` iterations in total.
 
     `model_overrides` / `ppo_overrides` replace fields of the preset's ModelConfig / PPOConfig
-    (new runs only; a resumed run keeps its own configuration).
+    (new runs only; a resumed run keeps its own configuration); `env_groups` likewise sets
+    `TrainConfig.env_groups` (split-batch collection).
     `env_factory(num_envs, seed, num_threads)` replaces the real env (tests use a fake one).
     Returns the `Trainer` after the run.
     """
@@ -338,6 +340,8 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
             raise TrainError(f"--init-std must be a positive number, not {std}")
         cfg = replace(cfg, model=replace(cfg.model, **(model_overrides or {})),
                       ppo=replace(cfg.ppo, **(ppo_overrides or {})))
+        if env_groups is not None:
+            cfg = replace(cfg, env_groups=int(env_groups))
         if (out / CHECKPOINT).exists():
             raise TrainError(f"{out} already holds a run; pass --resume to continue it or choose "
                              f"another --out")

@@ -129,14 +129,17 @@ def test_wbc_train_tiny_on_standing_clip(tmp_path):
 
 
 @needs_env
-def test_resume_is_exact_on_the_real_env(tmp_path):
+@pytest.mark.parametrize("env_groups", [1, 2])
+def test_resume_is_exact_on_the_real_env(tmp_path, env_groups):
     """2 iterations + --resume to 4 equals 4 straight iterations bit for bit with TrackingEnv:
-    the env saves and restores its episodes (MuJoCo state, buffers, timers, RNG, sampler)."""
+    the env saves and restores its episodes (MuJoCo state, buffers, timers, RNG, sampler);
+    also with split-batch collection (per-group KV caches merged at the end of each rollout)."""
     data = _standing_dataset(tmp_path / "stand.parquet", seconds=2.0)
 
     def run(out, iterations, resume=False):
         return train(data, out, preset_name="tiny", num_envs=4, iterations=iterations, resume=resume,
-                     seed=5, num_threads=1, save_every=1, quiet=True, log=lambda s: None)
+                     seed=5, num_threads=1, save_every=1, quiet=True, log=lambda s: None,
+                     env_groups=None if resume else env_groups)
     straight = run(tmp_path / "straight", 4)
     run(tmp_path / "split", 2)
     resumed = run(tmp_path / "split", 4, resume=True)
@@ -153,6 +156,32 @@ def test_resume_is_exact_on_the_real_env(tmp_path):
         assert [r[key] for r in rows] == [r[key] for r in straight_rows], key
     sa, sb = straight.env.state_dict(), resumed.env.state_dict()
     np.testing.assert_array_equal(sa["physics"], sb["physics"])
+
+
+@needs_env
+def test_split_batch_collection_recomputes_exactly(tmp_path):
+    """Split-batch collection (2 env groups, each with its own KV cache): the sequence-mode
+    recompute of the rollout, attached to the saved prefix, reproduces its log-probabilities,
+    and the merged cache continues the episodes of all envs."""
+    from dataclasses import replace
+
+    from wbc.config import preset
+    from wbc.data import MotionLibrary
+    from wbc.env import TrackingEnv
+    from wbc.train import Trainer
+    lib = MotionLibrary.from_dataset(_standing_dataset(tmp_path / "stand.parquet", seconds=2.0))
+    env = TrackingEnv(lib, 6, seed=3, num_threads=2)
+    trainer = Trainer(env, replace(preset("tiny", num_envs=6), env_groups=2), quiet=True)
+    assert [(g.start, g.stop) for g in trainer._groups()] == [(0, 3), (3, 6)]
+    trainer.iterate()
+    trainer.collect()                         # starts from a non-empty prefix
+    s = trainer.ppo.storage
+    assert s.prefix.valid.any() and s.dones.any()
+    torch.testing.assert_close(trainer.ppo.recompute_log_probs(), s.log_probs, atol=1e-5, rtol=1e-5)
+    cache = trainer.ppo.cache
+    assert cache.valid.shape[0] == 6 and trainer.ppo.groups is None
+    assert torch.equal(cache.pos, torch.as_tensor(env.episode_step))   # every env's next frame
+    env.close()
 
 
 @needs_env
