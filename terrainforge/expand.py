@@ -26,7 +26,8 @@ class ExpandParams:
     tolerance: depth (m) by which the robot may touch a box (its own contact surface included).
     contact_tolerance: the same for the links that made the box's contacts, during those contacts
         and `contact_padding` frames around them (soles sink into real supports by centimetres,
-        and a link is already on the support just before it comes to rest).
+        and a link is already on the support just before it comes to rest); it applies to the box
+        the contacts imply, while volume added by growth must clear every link by `tolerance`.
     min_thickness: thinnest (m) horizontal box kept when the robot passes beneath it.
     max_shrink: furthest (m) a side face is pulled in when the initial box meets the robot (a seat's
         front edge under the thighs hanging over it; parts carried past the edge leave contacts too).
@@ -54,16 +55,18 @@ class LocalCapsules:
 
     a: np.ndarray
     b: np.ndarray
-    inflate: np.ndarray      # radius - tolerance, (M, 1)
+    inflate: np.ndarray      # radius - tolerance, (M, 1): the contact links sink in a little
+    strict: np.ndarray       # radius - `tolerance` for every proxy: what new volume must clear
     obstacles: tuple = ()    # other primitives as (centre, rotation, half size) in the box frame
 
-    def clear(self, lo: np.ndarray, hi: np.ndarray) -> bool:
+    def clear(self, lo: np.ndarray, hi: np.ndarray, strict: bool = False) -> bool:
         centre, half = (lo + hi) / 2, (hi - lo) / 2
         if any(boxes_overlap(centre, np.eye(3), half, c, r, h) for c, r, h in self.obstacles):
             return False
         if len(self.a) == 0:
             return True
-        return not segment_intersects_box(self.a, self.b, lo - self.inflate, hi + self.inflate).any()
+        inflate = self.strict if strict else self.inflate
+        return not segment_intersects_box(self.a, self.b, lo - inflate, hi + inflate).any()
 
 
 def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params: ExpandParams,
@@ -82,7 +85,7 @@ def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params:
             frames[max(0, f - params.contact_padding):l + 1 + params.contact_padding] = True
         tol[(volume.link == link) & frames[volume.frame]] = params.contact_tolerance
     inflate = (volume.radius - tol)[near, None]
-    return LocalCapsules(a[near], b[near], inflate)
+    return LocalCapsules(a[near], b[near], inflate, (volume.radius[near] - params.tolerance)[:, None])
 
 
 def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
@@ -165,9 +168,13 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
     for axis in (0, 1):
         for side in (-1, 1):
             def grown_clear(g, axis=axis, side=side):
+                # only the added slab is new: it must clear every link, the contact links included
                 l, h = lo.copy(), hi.copy()
-                (h if side > 0 else l)[axis] += side * g
-                return caps.clear(l, h)
+                if side > 0:
+                    l[axis], h[axis] = hi[axis], hi[axis] + g
+                else:
+                    l[axis], h[axis] = lo[axis] - g, lo[axis]
+                return g <= 0 or caps.clear(l, h, strict=True)
             g = _search(grown_clear, 0.0, params.max_growth, params.iterations)
             (hi if side > 0 else lo)[axis] += side * g
     if thin:

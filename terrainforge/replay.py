@@ -53,7 +53,8 @@ class ReplayParams:
                          "left_thigh", "right_thigh", "left_hand", "right_hand",
                          "left_shin", "right_shin")
     seed: int = 0
-    capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand", "left_hip", "right_hip")
+    capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand", "left_hip", "right_hip",
+                           "left_shin", "right_shin")
 
 
 @dataclass(frozen=True)
