@@ -13,12 +13,13 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from terrainforge.geometry import quat_to_matrix
 from wbc import randomization as dr
 from wbc.config import EnvConfig
 from wbc.data import DT, AdaptiveSampler, MotionLibrary
 from wbc.observations import (
     axis_angle_quat, body_poses_in_frame, cross, critic_observation, proprioception, quat_mul,
-    quat_rotate, quat_rotate_inv, quat_to_mat, yaw_of, yaw_quat)
+    quat_rotate, quat_rotate_inv, yaw_of, yaw_quat)
 from wbc.rewards import ANCHOR, TrackState, compute_rewards, recovery_gate
 from wbc.robot_sim import (
     FOOT_BODIES, build_scene, copy_model, default_joint_pose, lowest_collision_z, set_boxes)
@@ -127,7 +128,7 @@ class TrackingEnv:
         static[:, 35:38] = quat_rotate_inv(q[prev], p - p[prev])
         static[:, 41:44] = quat_rotate_inv(q, np.broadcast_to([0.0, 0.0, -1.0], p.shape))
         self._ref_static = static
-        self._ref_root_mat = quat_to_mat(q)
+        self._ref_root_mat = quat_to_matrix(q)
         self._offs = np.arange(1, self.cfg.num_future_frames + 1)[None]
 
     # --- physics ------------------------------------------------------------------------------
@@ -254,11 +255,11 @@ class TrackingEnv:
         ref.reshape(n, f, 44)[mask, :, 38:41] = 0.0
         # privileged critic observation, blocks written in place
         a_pos = s.body_pos[:, ANCHOR]
-        ref_rel_mats = quat_to_mat(s.ref_body_quat_rel)
+        ref_rel_mats = quat_to_matrix(s.ref_body_quat_rel)
         blocks = (
             ref_clean,
             (s.ref_body_pos[:, ANCHOR] - a_pos)[:, None] @ root_r,
-            (root_rt @ quat_to_mat(s.ref_body_quat[:, ANCHOR]))[..., :2],
+            (root_rt @ quat_to_matrix(s.ref_body_quat[:, ANCHOR]))[..., :2],
             (s.body_pos - a_pos[:, None]) @ root_r,
             (root_rt[:, None] @ mats)[..., :2],
             (s.ref_body_pos_rel - a_pos[:, None]) @ root_r,

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from terrainforge.geometry import quat_to_matrix
+
 # ---------------------------------------------------------------------------------------------
 # Batched rotation helpers (..., 4) quaternions w x y z, (..., 3, 3) matrices
 # ---------------------------------------------------------------------------------------------
@@ -44,18 +46,9 @@ def quat_rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return quat_rotate(quat_conj(q), v)
 
 
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
-
-
 def quat_to_6d(q: np.ndarray) -> np.ndarray:
     """First two columns of the rotation matrix, flattened (..., 6)."""
-    m = quat_to_mat(q)
+    m = quat_to_matrix(q)
     return m[..., :, :2].reshape(*q.shape[:-1], 6)
 
 
