@@ -19,10 +19,8 @@ from __future__ import annotations
 
 import argparse
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
-import mujoco
 import numpy as np
 import torch
 
@@ -32,25 +30,13 @@ from wbc.data import MotionLibrary
 from wbc.env import TrackingEnv
 from wbc.train import Trainer
 
+from env_throughput import raw_physics  # noqa: E402  (same folder: one raw-physics ceiling for both)
+
 
 def standing_library(seconds: float = 30.0) -> MotionLibrary:
     q = np.zeros((int(seconds * 50), 36), np.float32)
     q[:, 2], q[:, 3] = 0.793, 1.0
     return MotionLibrary.from_records([ClipRecord("stand", "stand", q, 0.0, "none")])
-
-
-def raw_physics(env: TrackingEnv, steps: int, threads: int) -> float:
-    chunks = [c for c in np.array_split(np.arange(env.num_envs), threads) if len(c)]
-
-    def work(ids):
-        for _ in range(steps):
-            for i in ids:
-                mujoco.mj_step(env.models[i], env.datas[i])
-
-    t = time.perf_counter()
-    with ThreadPoolExecutor(threads) as pool:
-        list(pool.map(work, chunks))
-    return env.num_envs * steps / (time.perf_counter() - t)
 
 
 def policy_step(trainer: Trainer, obs, steps: int) -> float:
