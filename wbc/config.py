@@ -104,6 +104,12 @@ class PPOConfig:
     lr_factor : float, default 1.5
     lr_min, lr_max : float, default 1e-5, 1e-2
     max_grad_norm : float, default 1.0
+    std_learning_rate : float, default 1e-3
+        Fixed Adam rate of the action log-std (0: follow the KL-adapted rate). Adam moves a
+        parameter by about its rate per step, and the KL schedule sets the rate from the
+        network's sensitivity (it falls to ~1e-5 within every update and averages ~1.5e-4),
+        which capped the log-std at ~0.003 per iteration; the log-std's own KL cost is
+        analytic (~delta^2 per dimension) and is still measured by the schedule.
     normalize_advantages : bool, default True
     recon_coef, cycle_coef, state_coef, behavior_coef : float
         Auxiliary loss weights from the report: 0.01, 1.0, 0.02, 0.01.
@@ -124,6 +130,7 @@ class PPOConfig:
     lr_min: float = 1e-5
     lr_max: float = 1e-2
     max_grad_norm: float = 1.0
+    std_learning_rate: float = 1e-3
     normalize_advantages: bool = True
     recon_coef: float = 0.01
     cycle_coef: float = 1.0

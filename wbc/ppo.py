@@ -50,7 +50,12 @@ class PPO:
         self.generator = generator or torch.Generator().manual_seed(0)
         self.learning_rate = cfg.learning_rate
         self.parameters = list(model.parameters()) + list(critic.parameters())
-        self.optimizer = torch.optim.Adam(self.parameters, lr=self.learning_rate)
+        # log_std in its own group: with `std_learning_rate` > 0 it keeps that fixed rate instead
+        # of following the KL-adapted one (see PPOConfig.std_learning_rate).
+        std_params = [model.log_std]
+        others = [p for p in self.parameters if p is not model.log_std]
+        self.optimizer = torch.optim.Adam([{"params": others}, {"params": std_params}], lr=self.learning_rate)
+        self._set_learning_rates()
         self.storage = RolloutStorage(num_envs, cfg.num_steps, model.cfg)
         self.cache = KVCache.empty(model.cfg, num_envs)
         self.episode_start = torch.zeros(num_envs, dtype=torch.bool)
@@ -206,8 +211,12 @@ class PPO:
             self.learning_rate = max(cfg.lr_min, self.learning_rate / cfg.lr_factor)
         elif 0.0 < kl < 0.5 * cfg.desired_kl:
             self.learning_rate = min(cfg.lr_max, self.learning_rate * cfg.lr_factor)
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate
+        self._set_learning_rates()
+
+    def _set_learning_rates(self) -> None:
+        net, std = self.optimizer.param_groups
+        net["lr"] = self.learning_rate
+        std["lr"] = self.cfg.std_learning_rate if self.cfg.std_learning_rate > 0 else self.learning_rate
 
     @torch.no_grad()
     def recompute_log_probs(self) -> torch.Tensor:
@@ -224,8 +233,7 @@ class PPO:
     def load_state_dict(self, d: dict) -> None:
         self.optimizer.load_state_dict(d["optimizer"])
         self.learning_rate = d["learning_rate"]
-        for group in self.optimizer.param_groups:
-            group["lr"] = self.learning_rate
+        self._set_learning_rates()
         self.cache = KVCache.from_state_dict({k: v.clone() for k, v in d["cache"].items()})
         self.episode_start = d["episode_start"].clone()
         self.generator.set_state(d["generator"])

@@ -156,6 +156,10 @@ def build_spec(robot: str | Path | None = None, num_box_slots: int = 8,
         act.set_to_position(kp=float(gains["kp"][i]), kv=float(gains["kd"][i]))
         act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.forcerange = [-float(gains["effort"][i]), float(gains["effort"][i])]
+        # PD targets are clipped to the joint's range: a target beyond it is unreachable and only
+        # drives the joint into its stop (impulsive limit contacts, see docs/wbc-env.md).
+        act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        act.ctrlrange = [float(joint.range[0]), float(joint.range[1])]
     # Foot capsules: full friction cone, priority over whatever they touch (as mjlab does).
     for geom in spec.geoms:
         if geom.name.endswith("_collision") and "foot" in geom.name:
