@@ -129,6 +129,24 @@ def test_wbc_train_tiny_on_standing_clip(tmp_path):
 
 
 @needs_env
+def test_wbc_train_tiny_on_the_annotated_example_dataset(tmp_path):
+    """The README's path: annotate the bundled examples, train two iterations, load the result."""
+    from pathlib import Path
+
+    from cli import terrainforge_app, wbc_app
+    examples = Path(__file__).resolve().parents[2] / "examples" / "motions"
+    data = tmp_path / "data.parquet"
+    annotated = CliRunner().invoke(terrainforge_app, ["annotate", str(examples), "--out", str(data), "--quiet"])
+    assert annotated.exit_code == 0, annotated.output
+    result = CliRunner().invoke(wbc_app, ["train", "--data", str(data), "--out", str(tmp_path / "run"),
+                                          "--preset", "tiny", "--envs", "4", "--iterations", "2",
+                                          "--threads", "1", "--quiet"])
+    assert result.exit_code == 0, result.output
+    policy = load_policy(tmp_path / "run")
+    assert policy.model.cfg.width == 64
+
+
+@needs_env
 @pytest.mark.parametrize("env_groups", [1, 2])
 def test_resume_is_exact_on_the_real_env(tmp_path, env_groups):
     """2 iterations + --resume to 4 equals 4 straight iterations bit for bit with TrackingEnv:
