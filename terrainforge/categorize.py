@@ -1,4 +1,4 @@
-"""Stage 9, categorize: a category for each primitive and for the clip, from geometry and links.
+"""Stage 10, categorize: a category for each primitive and for the clip, from geometry and links.
 
 - chair: a horizontal support at seat height mostly touched by the pelvis, hips or thighs; a
   non-horizontal support touched by the torso next to such a seat is its backrest.

@@ -49,6 +49,15 @@ def capsule_signed_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray,
     return point_segment_distance(points, a, b) - radius
 
 
+def box_signed_distance(points: np.ndarray, center, half_size, rotation) -> np.ndarray:
+    """Signed distance (negative inside) from points (..., 3) to an oriented box."""
+    local = (np.asarray(points) - np.asarray(center)) @ np.asarray(rotation)
+    q = np.abs(local) - np.asarray(half_size)
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(q.max(axis=-1), 0.0)
+    return outside + inside
+
+
 def segment_intersects_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Whether each segment a-b (M, 3) meets the axis-aligned box [lo, hi] (slab test, vectorized).
 

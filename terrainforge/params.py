@@ -25,6 +25,7 @@ from terrainforge.fit import FitParams
 from terrainforge.floor import FloorParams
 from terrainforge.penetration import PenetrationParams
 from terrainforge.replay import ReplayParams
+from terrainforge.settle import SettleParams
 
 
 class ParamsError(ValueError):
@@ -40,6 +41,7 @@ class PipelineParams:
     cluster: ClusterParams = field(default_factory=ClusterParams)
     fit: FitParams = field(default_factory=FitParams)
     expand: ExpandParams = field(default_factory=ExpandParams)
+    settle: SettleParams = field(default_factory=SettleParams)
     categorize: CategorizeParams = field(default_factory=CategorizeParams)
 
     def to_dict(self) -> dict:

@@ -23,6 +23,7 @@ from terrainforge.motion import Motion
 from terrainforge.params import PipelineParams
 from terrainforge.penetration import RobotVolume, filter_penetrating
 from terrainforge.replay import Replay, replay
+from terrainforge.settle import settle_boxes
 from terrainforge.validate import Validation, validate_clip
 
 
@@ -73,6 +74,7 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams()) -> A
             regrown = expand_boxes([f for f, m in zip(fits, merged) if m], volume, supports, floor_z,
                                    params.expand)
             fits = [f for f, m in zip(fits, merged) if not m] + regrown
+        fits = settle_boxes(fits, volume, supports, params.settle)
     cats, clip_category = categorize(fits, supports, floor_z, params.categorize)
     primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))
     return Annotation(floor_z=floor_z, primitives=primitives, category=clip_category,

@@ -18,7 +18,7 @@ from typing import Sequence
 
 import numpy as np
 
-from terrainforge.geometry import quat_to_matrix
+from terrainforge.geometry import box_signed_distance, quat_to_matrix
 
 PENETRATION_DEPTH = 0.01
 ON_SUPPORT = 0.02
@@ -30,15 +30,6 @@ class Validation:
     penetration_max: float = 0.0
     penetration_rate: float = 0.0
     contacts_on_support: float = float("nan")
-
-
-def box_signed_distance(points: np.ndarray, center, half_size, rotation) -> np.ndarray:
-    """Signed distance (negative inside) from points (..., 3) to an oriented box."""
-    local = (np.asarray(points) - np.asarray(center)) @ np.asarray(rotation)
-    q = np.abs(local) - np.asarray(half_size)
-    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
-    inside = np.minimum(q.max(axis=-1), 0.0)
-    return outside + inside
 
 
 def penetration_per_frame(seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray,

@@ -1,0 +1,125 @@
+"""Stage 9, settle: pull box faces in until no robot proxy enters a box deeper than `max_depth`.
+
+Expansion lets the links that made a box's contacts sink into it by `expand.contact_tolerance`
+(retargeted soles and backs rest centimetres inside the support they imply) and lets grown volume
+graze the robot by `expand.tolerance`. A box the robot enters is a box a simulator pushes the robot
+out of, so the last stage moves faces inwards: for each proxy sample that is too deep, the face that
+clears it with the smallest move relative to that face's limit (`max_lower` for the contact face,
+i.e. the top of a horizontal support, which is then at the sunken link's surface; `max_pull` for
+the others). The moves are then tightened so that each face moves only as far as the samples no
+other face clears require. Faces only move inwards, so no new penetration can appear.
+
+A sample counts as cleared by a face when it lies beyond that face's plane by its radius less
+`max_depth`; that is conservative at box edges.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from terrainforge.contact import Contacts
+from terrainforge.expand import supported_share
+from terrainforge.fit import BoxFit
+from terrainforge.geometry import box_signed_distance
+from terrainforge.penetration import RobotVolume
+
+# (axis, side) of each face in the box frame; the first is the contact face (+z).
+FACES = ((2, 1), (0, 1), (0, -1), (1, 1), (1, -1), (2, -1))
+
+
+@dataclass(frozen=True)
+class SettleParams:
+    """max_depth: deepest entry (m) of any robot proxy into a box that is left alone.
+    max_lower: furthest (m) the contact face (a support's top) may come down.
+    max_pull: furthest (m) any other face may come in.
+    segment_step: spacing (m) of the samples along each proxy's segment.
+    min_half_size: a box thinner than twice this (m) along any axis after settling is dropped.
+    min_supported: least share of the box's face contacts that must stay over its settled face
+        (`expand.supported_share`); face_band: contacts within this (m) of the face count."""
+
+    max_depth: float = 0.005
+    max_lower: float = 0.03
+    max_pull: float = 0.06
+    segment_step: float = 0.01
+    min_half_size: float = 0.01
+    min_supported: float = 0.6
+    face_band: float = 0.015
+
+
+def proxy_samples(volume: RobotVolume, fit: BoxFit, reach: float, step: float):
+    """Points along every proxy segment that comes within `reach` of the box, in the box frame,
+    with their proxy's radius: ((P, 3), (P,))."""
+    a = (volume.seg_a - fit.center) @ fit.rotation
+    b = (volume.seg_b - fit.center) @ fit.rotation
+    bound = fit.half_size + (volume.radius + reach)[:, None]
+    near = ~((np.minimum(a, b) > bound) | (np.maximum(a, b) < -bound)).any(axis=1)
+    a, b, radius = a[near], b[near], volume.radius[near]
+    if len(a) == 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    length = np.linalg.norm(b - a, axis=1).max()
+    t = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / step)) + 1))
+    points = a[:, None] + t[None, :, None] * (b - a)[:, None]
+    return points.reshape(-1, 3), np.repeat(radius, len(t))
+
+
+def face_moves(points: np.ndarray, clearance: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """(P, 6) inward move of each face (FACES order) that alone puts each point `clearance` beyond it."""
+    moves = np.empty((len(points), len(FACES)))
+    for j, (axis, side) in enumerate(FACES):
+        moves[:, j] = (hi[axis] - points[:, axis] + clearance) if side > 0 else \
+                      (points[:, axis] + clearance - lo[axis])
+    return moves
+
+
+def cheapest_moves(moves: np.ndarray, limits: np.ndarray, sweeps: int = 3) -> np.ndarray:
+    """(6,) face moves, each within its limit, that clear every point some face can clear: each
+    point first goes to the face cheapest for it relative to the limits, then each face is brought
+    back to what the points that no other face clears still need."""
+    feasible = moves <= limits
+    movable = feasible.any(axis=1)
+    moves, feasible = moves[movable], feasible[movable]
+    out = np.zeros(len(limits))
+    if len(moves) == 0:
+        return out
+    cost = np.where(feasible, moves / limits, np.inf)
+    choice = cost.argmin(axis=1)
+    for j in range(len(limits)):
+        mine = choice == j
+        out[j] = moves[mine, j].max() if mine.any() else 0.0
+    for _ in range(sweeps):
+        for j in range(len(limits)):
+            others = np.delete(np.arange(len(limits)), j)
+            cleared = (moves[:, others] <= out[others]).any(axis=1)
+            out[j] = moves[~cleared, j].max() if (~cleared).any() else 0.0
+    return out
+
+
+def settle_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts,
+               params: SettleParams = SettleParams()) -> BoxFit | None:
+    """The box with faces pulled in so that the robot enters it by at most `max_depth` (as far as
+    the limits allow), or None when too little of it is left."""
+    lo, hi = -fit.half_size.copy(), fit.half_size.copy()
+    points, radius = proxy_samples(volume, fit, params.max_depth, params.segment_step)
+    if len(points) == 0:
+        return fit
+    clearance = radius - params.max_depth
+    inside = box_signed_distance(points, np.zeros(3), fit.half_size, np.eye(3)) < clearance
+    if not inside.any():
+        return fit
+    limits = np.array([params.max_lower] + [params.max_pull] * (len(FACES) - 1))
+    moves = cheapest_moves(face_moves(points[inside], clearance[inside], lo, hi), limits)
+    for (axis, side), move in zip(FACES, moves):
+        (hi if side > 0 else lo)[axis] -= side * move
+    if np.any(hi - lo < 2 * params.min_half_size):
+        return None
+    if moves[1:5].any() and supported_share(fit, contacts, lo, hi, params.face_band) < params.min_supported:
+        return None
+    return replace(fit, center=fit.center + fit.rotation @ ((lo + hi) / 2), half_size=(hi - lo) / 2)
+
+
+def settle_boxes(fits: list[BoxFit], volume: RobotVolume, contacts: Contacts,
+                 params: SettleParams = SettleParams()) -> list[BoxFit]:
+    settled = (settle_box(f, volume, contacts, params) for f in fits)
+    return [f for f in settled if f is not None]
