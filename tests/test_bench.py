@@ -13,10 +13,11 @@ from typer.testing import CliRunner
 from cli import terrainforge_app
 from constructed import STAND_HEIGHT, rigid_motion
 from terrainforge.bench.baseline import BaselineParams, build_height_field
-from terrainforge.bench.collide import penetration_depths, penetration_summary
+from terrainforge.bench.collide import penetration_depths, penetration_summary, surface_penetration_depths
 from terrainforge.bench.metrics import (compare, flat_clip_scores, free_space_preserved, free_under_supports,
                                         iou3d, metric_grid)
 from terrainforge.bench.raster import BoxSpec, BoxSurface, Grid, column_interval
+from terrainforge.bench.run import WorstRasters, worst_cases
 from terrainforge.contact import Contacts
 from terrainforge.dataset import ClipRecord, Primitive, records_from_table, records_to_table
 from terrainforge.replay import replay
@@ -138,6 +139,46 @@ def test_baseline_carves_where_the_robot_passes():
     assert (field.uncarved[field.grid.index(np.array([[0.0, 0.0]]))[:2]] == 0.2).all()
 
 
+def brute_force_carving(points, replay, params):
+    """The carving as specified, the slow way: every sphere (centred in the grid) of every proxy
+    at every frame against every raised cell; a cell more than the tolerance above the lowest
+    robot point over it goes down to that point."""
+    field = build_height_field(points, 0.0, None, params)
+    grid, height = field.grid, field.uncarved.copy()
+    raised = height > params.carve_tolerance
+    centres = np.array(grid.origin) + (np.argwhere(raised) + 0.5) * grid.cell
+    low = np.full(len(centres), np.inf)
+    for v, r in enumerate(replay.radius):
+        a, b = replay.seg_a[:, v], replay.seg_b[:, v]
+        n = max(2, int(np.ceil(np.linalg.norm(b[0] - a[0]) / (params.sphere_spacing * r))) + 1)
+        spheres = (a[:, None] + np.linspace(0, 1, n)[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
+        spheres = spheres[grid.index(spheres[:, :2])[2]]
+        dx = centres[:, None, 0] - spheres[None, :, 0]
+        dy = centres[:, None, 1] - spheres[None, :, 1]
+        d2 = dx * dx + dy * dy
+        z = np.where(d2 < r * r, spheres[None, :, 2] - np.sqrt(np.maximum(r * r - d2, 0)), np.inf)
+        low = np.minimum(low, z.min(axis=1))
+    cells = tuple(np.argwhere(raised).T)
+    carve = low < height[cells] - params.carve_tolerance
+    height[tuple(c[carve] for c in cells)] = np.maximum(0.0, low[carve])
+    return height
+
+
+def test_carving_equals_the_brute_force_sweep():
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(0, 0.6, 40), rng.uniform(0, 0.3, 40), rng.choice([0.1, 0.25], 40)])
+    # three proxies (a long capsule, a short one, a sphere) wandering over the plateaus at various heights
+    T, radius = 30, np.array([0.03, 0.01, 0.06])
+    a = np.stack([np.column_stack([rng.uniform(-0.1, 0.7, T), rng.uniform(-0.1, 0.4, T),
+                                   rng.uniform(0.05, 0.35, T)]) for _ in radius], axis=1)
+    b = a + np.array([[0.2, 0.05, 0.02], [0.08, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    fake = SimpleNamespace(seg_a=a, seg_b=b, radius=radius)
+    field = build_height_field(pts, 0.0, fake, BaselineParams())
+    expected = brute_force_carving(pts, fake, BaselineParams())
+    assert (field.height != field.uncarved).sum() > 50        # the case does carve
+    assert np.array_equal(field.height, expected)
+
+
 def test_height_field_column_boxes_cover_the_raised_cells():
     pts = np.array([[0.0, 0.0, 0.2], [0.5, 0.0, 0.3]])
     field = build_height_field(pts, 0.0, None, BaselineParams())
@@ -162,6 +203,51 @@ def test_mujoco_penetration_of_a_known_overlap():
     assert penetration_summary(depths) == {"pen_rate": 1.0, "pen_max": pytest.approx(0.015, abs=0.002)}
     motion, clear = standing(-0.01)
     assert penetration_summary(penetration_depths(motion.qpos, [clear]))["pen_max"] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_penetration_of_several_surfaces_at_once_equals_each_alone():
+    motion, plate = standing(0.015)
+    _, low_plate = standing(0.005)
+    _, clear = standing(-0.01)
+    surfaces = [[plate], [], [clear], [low_plate, clear]]
+    together = surface_penetration_depths(motion.qpos, surfaces)
+    for row, boxes in zip(together, surfaces):
+        assert np.array_equal(row, penetration_depths(motion.qpos, boxes))
+    assert together[0].min() > 0.01 and together[1].max() == 0.0 and 0 < together[3].max() < 0.01
+
+
+def test_collision_spec_keeps_every_pose_and_collision_geom(g1_model):
+    import mujoco
+    from terrainforge.synth.check import collision_spec
+    light = collision_spec().compile()
+    assert light.nmesh == 0 and light.nbody == g1_model.nbody
+    names = [light.geom(i).name for i in range(light.ngeom)]
+    full_ids = [g1_model.geom(n).id for n in names]
+    collides = (g1_model.geom_contype | g1_model.geom_conaffinity) != 0
+    assert sorted(full_ids) == sorted(set(full_ids) | set(np.flatnonzero(collides)))
+    a, b = mujoco.MjData(g1_model), mujoco.MjData(light)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q = g1_model.qpos0.copy()
+        q[7:] = rng.uniform(g1_model.jnt_range[1:, 0], g1_model.jnt_range[1:, 1])
+        a.qpos[:], b.qpos[:] = q, q
+        mujoco.mj_kinematics(g1_model, a)
+        mujoco.mj_kinematics(light, b)
+        assert np.array_equal(a.geom_xpos[full_ids], b.geom_xpos) and np.array_equal(a.xpos, b.xpos)
+
+
+def test_worst_case_rasters_are_kept_for_the_instances_picked():
+    def result(index, f5_ours, f5_base, err=0.01):
+        return {"family": "f", "index": index, "methods": {
+            "ours": {"f5": f5_ours, "h_err_mean": err}, "baseline": {"f5": f5_base, "h_err_mean": float("nan")}}}
+    rows = [result(0, 0.5, 0.2), result(1, 0.3, 0.2), result(2, 0.3, 0.9, err=0.02), result(3, 0.9, 0.1)]
+    keeper = WorstRasters()
+    for r in (rows[3], rows[1], rows[2], rows[0]):      # as the workers finish them
+        keeper.offer(r, f"rasters {r['index']}")
+    picked = worst_cases(rows)
+    assert [(f, i) for f, i, _ in picked] == [("f", 2), ("f", 3)]     # ties: higher error, then lower index
+    assert set(keeper.rasters) == {("f", 2), ("f", 3)}
+    assert keeper.get("f", 2, rows) == (rows[2], "rasters 2")
 
 
 def test_validate_clip_on_a_constructed_case(g1_model):

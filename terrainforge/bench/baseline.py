@@ -152,52 +152,103 @@ def paint_plateaus(points: np.ndarray, labels: np.ndarray, grid: Grid, floor_z: 
     return height
 
 
-def robot_lowest(replay: Replay, grid: Grid, cells: np.ndarray, below: float,
-                 params: BaselineParams, chunk: int = 200_000) -> np.ndarray:
-    """(nx, ny) lowest robot point over each cell where `cells` is set (inf elsewhere or never),
-    from every collision proxy swept as spheres at every `carve_stride`-th frame. Only the robot
-    parts lower than `below` matter."""
-    low = np.full(grid.nx * grid.ny, np.inf)
-    if not cells.any():
-        return low.reshape(grid.shape)
+SLACK = 1e-9    # m: depths are computed, not exact, so every lower bound gets this much
+
+
+class _Roofs:
+    """The highest ceiling within `k` cells (a (2k+1)^2 square) of each cell, per k, on demand."""
+
+    def __init__(self, ceiling: np.ndarray):
+        self.ceiling, self.by_reach = ceiling, {}
+
+    def __call__(self, k: int) -> np.ndarray:
+        if k not in self.by_reach:
+            self.by_reach[k] = maximum_filter(self.ceiling, size=2 * k + 1, mode="constant", cval=-np.inf)
+        return self.by_reach[k]
+
+
+def _cells(grid: Grid, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(cell indices (n, 2), inside the grid (n,)) of plan points."""
+    ci = np.floor((xy - np.array(grid.origin)) / grid.cell).astype(int)
+    return ci, (ci[:, 0] >= 0) & (ci[:, 0] < grid.nx) & (ci[:, 1] >= 0) & (ci[:, 1] < grid.ny)
+
+
+def _below_roof(z_low: np.ndarray, ci: np.ndarray, inside: np.ndarray, roof: np.ndarray) -> np.ndarray:
+    """Where something whose lowest point is `z_low`, in cell `ci`, may come below the roof there
+    (outside the grid: False)."""
+    keep = np.zeros(len(z_low), bool)
+    keep[inside] = z_low[inside] - SLACK < roof[ci[inside, 0], ci[inside, 1]]
+    return keep
+
+
+def _swept_spheres(replay: Replay, v: int, frames: np.ndarray, grid: Grid, roofs: _Roofs,
+                   spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """(centres (m, 3), cells (m, 2)) of the spheres, spaced `spacing` of the radius along proxy
+    `v` at `frames`, that are centred in the grid and may come below a ceiling near them. Whole
+    segments are tested first: every sphere of a segment lies within its half length of the
+    segment's midpoint, and no lower than the segment's lower end."""
+    r = replay.radius[v]
+    a, b = replay.seg_a[frames, v], replay.seg_b[frames, v]
+    length = float(np.linalg.norm(b[0] - a[0]))
+    n = max(2, int(np.ceil(length / (spacing * r))) + 1)
+    span = int(np.ceil(r / grid.cell))
+    half = float(np.linalg.norm(b - a, axis=1).max()) / 2
+    mid, mid_inside = _cells(grid, (a[:, :2] + b[:, :2]) / 2)
+    near = _below_roof(np.minimum(a[:, 2], b[:, 2]) - r, mid, mid_inside,
+                       roofs(span + int(np.ceil(half / grid.cell)) + 1))
+    near |= ~mid_inside      # a segment centred off the grid may still have spheres on it
+    a, b = a[near], b[near]
+    t = np.linspace(0.0, 1.0, n)
+    centres = (a[:, None] + t[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
+    ci, inside = _cells(grid, centres[:, :2])
+    keep = _below_roof(centres[:, 2] - r, ci, inside, roofs(span))
+    return centres[keep], ci[keep]
+
+
+def robot_lowest(replay: Replay, grid: Grid, ceiling: np.ndarray, params: BaselineParams,
+                 chunk: int = 200_000) -> np.ndarray:
+    """(nx, ny) lowest robot point over each cell, from every collision proxy swept as spheres
+    (centred in the grid) at every `carve_stride`-th frame: exact wherever the robot comes lower
+    than the cell's `ceiling` (-inf: a cell that does not matter); elsewhere inf or some height
+    >= the ceiling. A sphere whose bottom is not below the highest ceiling of the cells it can
+    cover cannot be lower than a ceiling anywhere, so it is skipped (most of a planted foot's).
+
+    Each sphere is splatted over the square of cells around its own: on a grid padded by the
+    largest radius, so that no cell needs a bounds test, with the squared distances summed from
+    their x and y terms (computed once per row and per column of the square), and the depth
+    below the centre taken only where the sphere covers a cell that matters."""
+    if not np.isfinite(ceiling).any():
+        return np.full(grid.shape, np.inf)
     c = grid.cell
-    reach = int(np.ceil(replay.radius.max() / c)) + 1
-    near = maximum_filter(cells, size=2 * reach + 1)
     frames = np.arange(0, replay.seg_a.shape[0], max(1, params.carve_stride))
-    origin = np.array(grid.origin)
-    flat_cells = cells.reshape(-1)
+    pad = int(np.ceil(replay.radius.max() / c))
+    padded = (grid.nx + 2 * pad, grid.ny + 2 * pad)
+    wanted = np.zeros(padded, bool)
+    wanted[pad:pad + grid.nx, pad:pad + grid.ny] = np.isfinite(ceiling)
+    wanted = wanted.reshape(-1)
+    low = np.full(padded[0] * padded[1], np.inf)
+    xs = grid.origin[0] + (np.arange(-pad, grid.nx + pad) + 0.5) * c     # centre of padded row / column
+    ys = grid.origin[1] + (np.arange(-pad, grid.ny + pad) + 0.5) * c
+    roofs = _Roofs(ceiling)
     for v, r in enumerate(replay.radius):
-        a, b = replay.seg_a[frames, v], replay.seg_b[frames, v]
-        length = float(np.linalg.norm(b[0] - a[0]))
-        n = max(2, int(np.ceil(length / (params.sphere_spacing * r))) + 1)
-        t = np.linspace(0.0, 1.0, n)
-        centers = (a[:, None] + t[None, :, None] * (b - a)[:, None]).reshape(-1, 3)
-        centers = centers[centers[:, 2] - r < below]
+        centers, ci = _swept_spheres(replay, v, frames, grid, roofs, params.sphere_spacing)
         if len(centers) == 0:
             continue
-        ci = np.floor((centers[:, :2] - origin) / c).astype(int)
-        ok = (ci[:, 0] >= 0) & (ci[:, 0] < grid.nx) & (ci[:, 1] >= 0) & (ci[:, 1] < grid.ny)
-        ok[ok] = near[ci[ok, 0], ci[ok, 1]]
-        centers, ci = centers[ok], ci[ok]
-        if len(centers) == 0:
-            continue
-        span = int(np.ceil(r / c))
-        di, dj = np.meshgrid(np.arange(-span, span + 1), np.arange(-span, span + 1), indexing="ij")
-        di, dj = di.ravel(), dj.ravel()
-        step = max(1, chunk // len(di))
+        ci = ci + pad
+        offsets = np.arange(-int(np.ceil(r / c)), int(np.ceil(r / c)) + 1)
+        step = max(1, chunk // len(offsets) ** 2)
         for lo in range(0, len(centers), step):
             cc, ii = centers[lo:lo + step], ci[lo:lo + step]
-            gi = ii[:, :1] + di[None]
-            gj = ii[:, 1:] + dj[None]
-            dx = origin[0] + (gi + 0.5) * c - cc[:, :1]
-            dy = origin[1] + (gj + 0.5) * c - cc[:, 1:2]
-            d2 = dx * dx + dy * dy
-            valid = (d2 < r * r) & (gi >= 0) & (gi < grid.nx) & (gj >= 0) & (gj < grid.ny)
-            idx = np.where(valid, gi * grid.ny + gj, 0)
-            valid &= flat_cells[idx]
-            z = cc[:, 2:3] - np.sqrt(np.maximum(r * r - d2, 0.0))
-            np.minimum.at(low, idx[valid], z[valid])
-    return low.reshape(grid.shape)
+            gi = ii[:, :1] + offsets            # (n, k) padded rows, columns of each square
+            gj = ii[:, 1:] + offsets
+            dx = xs[gi] - cc[:, :1]
+            dy = ys[gj] - cc[:, 1:2]
+            d2 = (dx * dx)[:, :, None] + (dy * dy)[:, None, :]
+            idx = (gi * padded[1])[:, :, None] + gj[:, None, :]
+            valid = (d2 < r * r) & wanted[idx]
+            z = np.broadcast_to(cc[:, 2, None, None], d2.shape)[valid] - np.sqrt(r * r - d2[valid])
+            np.minimum.at(low, idx[valid], z)
+    return low.reshape(padded)[pad:pad + grid.nx, pad:pad + grid.ny].copy()
 
 
 def build_height_field(points: np.ndarray, floor_z: float, replay: Replay | None,
@@ -215,8 +266,9 @@ def build_height_field(points: np.ndarray, floor_z: float, replay: Replay | None
     height = uncarved.copy()
     if replay is not None:
         raised = uncarved > floor_z + params.carve_tolerance
-        low = robot_lowest(replay, grid, raised, float(uncarved.max()), params)
-        carve = raised & (low < uncarved - params.carve_tolerance)
+        ceiling = np.where(raised, uncarved - params.carve_tolerance, -np.inf)
+        low = robot_lowest(replay, grid, ceiling, params)
+        carve = low < ceiling           # raised, and the robot passed more than the tolerance below
         height[carve] = np.maximum(floor_z, low[carve])
     return HeightField(grid, height, uncarved, floor_z, int(labels.max()) + 1)
 

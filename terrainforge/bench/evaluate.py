@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from terrainforge.bench.baseline import BaselineParams, HeightField, baseline_contacts, build_height_field
-from terrainforge.bench.collide import penetration_depths, penetration_summary
+from terrainforge.bench.collide import penetration_summary, surface_penetration_depths
 from terrainforge.bench.metrics import DZ, compare, flat_clip_scores, metric_grid, truth_contact_points
 from terrainforge.bench.raster import BoxSurface, Grid
 from terrainforge.motion import Motion
@@ -57,8 +57,10 @@ def _limit(qpos: np.ndarray):
     return xy.min(0) - REACH, xy.max(0) + REACH
 
 
-def _penetration(qpos, surface, robot, stride) -> dict:
-    return penetration_summary(penetration_depths(qpos, surface.boxes(), robot, stride))
+def _penetrations(qpos, surfaces: dict, robot, stride) -> dict[str, dict]:
+    """`penetration_summary` of each named surface, from one MuJoCo pass over them all."""
+    depths = surface_penetration_depths(qpos, [s.boxes() for s in surfaces.values()], robot, stride)
+    return {name: penetration_summary(d) for name, d in zip(surfaces, depths)}
 
 
 def evaluate_scene(motion: Motion, terrain, model, params: PipelineParams = PipelineParams(),
@@ -70,20 +72,20 @@ def evaluate_scene(motion: Motion, terrain, model, params: PipelineParams = Pipe
     truth = BoxSurface.from_terrain(scored_terrain(terrain))
     points = truth_contact_points(rep, terrain)
     grid = metric_grid(truth.bounds(), *(s.bounds() for s in surfaces.values()), limit=_limit(motion.qpos))
-    top = max([truth.top()] + [float(np.max(s.heights(grid))) for s in surfaces.values()])
+    heights = {"truth": truth.heights(grid), **{name: s.heights(grid) for name, s in surfaces.items()}}
+    top = max([truth.top()] + [float(np.max(heights[name])) for name in surfaces])
     zs = np.arange(truth.floor_z + DZ / 2, min(top, truth.floor_z + MAX_HEIGHT) + DZ, DZ)
-    true_h, true_solid = truth.heights(grid), truth.solid(grid, zs)
+    true_h, true_solid = heights["truth"], truth.solid(grid, zs)
+    pens = _penetrations(motion.qpos, {"truth": truth, **surfaces}, robot, pen_stride)
     result = {"frames": motion.num_frames, "true_points": int(len(points)),
               "floor_z": float(ann.floor_z), "true_floor_z": float(truth.floor_z),
               "num_primitives": len(ann.primitives), "category": ann.category,
-              "truth": _penetration(motion.qpos, truth, robot, pen_stride), "methods": {}, "errors": {}}
-    heights = {"truth": true_h}
+              "truth": pens["truth"], "methods": {}, "errors": {}}
     for name, surface in surfaces.items():
-        scores, errors = compare(surface, truth, grid, zs, points, true_h, true_solid)
-        scores.update(_penetration(motion.qpos, surface, robot, pen_stride))
+        scores, errors = compare(surface, truth, grid, zs, points, true_h, true_solid, pred_h=heights[name])
+        scores.update(pens[name])
         result["methods"][name] = scores
         result["errors"][name] = [float(e) for e in errors]
-        heights[name] = surface.heights(grid)
     rasters = Rasters(grid, heights, points, truth.floor_z) if keep_rasters else None
     return result, rasters
 
@@ -96,8 +98,9 @@ def evaluate_flat(motion: Motion, model, params: PipelineParams = PipelineParams
     grid = metric_grid(*(s.bounds() for s in surfaces.values()), limit=_limit(motion.qpos))
     out = {"frames": motion.num_frames, "floor_z": float(ann.floor_z), "category": ann.category,
            "num_primitives": len(ann.primitives), "methods": {}}
+    pens = _penetrations(motion.qpos, surfaces, robot, pen_stride)
     for name, surface in surfaces.items():
         scores = flat_clip_scores(surface.heights(grid), surface.floor_z)
-        scores.update(_penetration(motion.qpos, surface, robot, pen_stride))
+        scores.update(pens[name])
         out["methods"][name] = scores
     return out

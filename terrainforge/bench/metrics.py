@@ -149,12 +149,14 @@ def flat_clip_scores(heights: np.ndarray, floor_z: float, cell: float = CELL) ->
 
 
 def compare(pred: Surface, truth: BoxSurface, grid: Grid, zs: np.ndarray, points: np.ndarray,
-            true_h: np.ndarray | None = None, true_solid: np.ndarray | None = None):
+            true_h: np.ndarray | None = None, true_solid: np.ndarray | None = None,
+            pred_h: np.ndarray | None = None):
     """Every raster metric of one method against the truth on one grid (penetration excluded):
-    (metrics, the height error at each ground-truth contact point)."""
+    (metrics, the height error at each ground-truth contact point). `true_h`, `true_solid` and
+    `pred_h` are the surfaces' rasters on `grid` when the caller already has them."""
     true_h = truth.heights(grid) if true_h is None else true_h
     true_solid = truth.solid(grid, zs) if true_solid is None else true_solid
-    pred_h = pred.heights(grid)
+    pred_h = pred.heights(grid) if pred_h is None else pred_h
     pred_solid = pred.solid(grid, zs)
     errors = np.abs(support_heights_at(pred, grid, pred_h, points[:, :2]) - points[:, 2])
     out = height_error(errors, 0.0)

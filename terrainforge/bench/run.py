@@ -13,6 +13,7 @@ import math
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -27,7 +28,15 @@ REAL_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "motions"
 REAL_FPS = {"lafan1_g1": 30.0, "g1_moves": 60.0}
 QUICK_REAL = ("g1_moves/B_HandsUp.csv", "holosoma/sub3_largebox_003_mj.npz")
 FULL_INSTANCES, QUICK_INSTANCES = 20, 2
-MAX_ATTEMPTS = 3
+MAX_ATTEMPTS = 8      # under_table rejects about half its seeds; 8 tries leave an instance unmade with p ~ 0.4 %
+
+# The workers allocate and free large numpy temporaries all the time (the pipeline's per-chunk
+# arrays). By default glibc serves each from fresh mmap'd pages and numpy asks for transparent
+# huge pages, so every chunk pays page faults and page zeroing: up to a third of a worker's CPU
+# time on a VM. Keeping freed memory in the heap avoids it (peak memory is about the same); results
+# are unchanged. Names already set in the environment are left as they are.
+WORKER_ENV = {"MALLOC_MMAP_THRESHOLD_": str(1 << 30), "MALLOC_TRIM_THRESHOLD_": str(1 << 32),
+              "NUMPY_MADVISE_HUGEPAGE": "0"}
 
 CONSOLE_SKIP = ("p2", "r2")   # in report.md / .json, not in the terminal table
 # metric key, label, unit scale, higher is better
@@ -103,6 +112,85 @@ def _flat_task(relative: str, bparams: BaselineParams):
     return result, None, time.perf_counter() - start
 
 
+def _worst_plot_task(result: dict, rasters, path: Path, why: str, seed: int, pen_stride: int,
+                     bparams: BaselineParams) -> bool:
+    """Draw one worst case; without its rasters (not kept: cannot happen unless the picks
+    disagree) its instance runs again. Whether a plot was written."""
+    from terrainforge.bench.plots import plot_worst_cases
+    if rasters is None:
+        result, rasters, _ = _scene_task(result["family"], result["index"], seed, pen_stride, bparams,
+                                         keep_rasters=True)
+    if rasters is not None:
+        plot_worst_cases(result, rasters, path, why)
+    return rasters is not None
+
+
+def _summary_plots_task(report: dict, out: Path) -> None:
+    from terrainforge.bench.plots import plot_flat, plot_metrics
+    plot_metrics(report, out / "metrics.png")
+    if report["flat"]["clips"]:
+        plot_flat(report, out / "flat_clips.png")
+
+
+@contextmanager
+def _environment(env: dict[str, str]):
+    """`os.environ` with `env` added (names already set keep their value) while the worker
+    processes start (they read it at start-up), restored afterwards."""
+    added = {k: v for k, v in env.items() if k not in os.environ}
+    os.environ.update(added)
+    try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
+class _Deferred:
+    """The one-worker executor's future: the call runs here when its result is asked for, so
+    that tasks run one by one, in submission order, with the progress shown as they finish."""
+
+    def __init__(self, fn, args):
+        self.fn, self.args = fn, args
+
+    def done(self) -> bool:
+        return True
+
+    def result(self):
+        return self.fn(*self.args)
+
+
+class _InProcess:
+    def submit(self, fn, *args):
+        return _Deferred(fn, args)
+
+
+@contextmanager
+def _executor(workers: int):
+    """Something with `submit(fn, *args)`: `workers` spawned processes (started with
+    `WORKER_ENV`), or this process for one worker."""
+    if workers == 1:
+        yield _InProcess()
+        return
+    with _environment(WORKER_ENV), ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        yield pool
+
+
+def _collect(futures: dict, done) -> None:
+    """`done(key, result)` for each future of `{key: future}` as it finishes."""
+    pending = dict(futures)
+    while pending:
+        for k in list(pending):
+            if pending[k].done():
+                done(k, pending.pop(k).result())
+        if pending:
+            time.sleep(0.05)
+
+
+def _rank(task) -> int:
+    kind, args = task
+    return 0 if kind == "flat" else 1 if args[0] == "examples" else 2
+
+
 def _run_task(task):
     kind, args = task
     return (_scene_task if kind == "scene" else _flat_task)(*args)
@@ -124,10 +212,12 @@ def tasks_of(config: BenchConfig) -> list[tuple[str, tuple]]:
     from terrainforge.bench.scenes import ExampleFamily, families
     names = list(config.families) if config.families else sorted(families())
     n = config.num_instances()
-    tasks = [("scene", (f, i, config.seed, config.pen_stride, config.baseline)) for f in names for i in range(n)]
+    # with plots, every instance brings its rasters back: the worst cases are drawn from them
+    scene = (config.seed, config.pen_stride, config.baseline, config.plots)
+    tasks = [("scene", (f, i, *scene)) for f in names for i in range(n)]
     if config.examples and not config.families:
         count = min(n, len(ExampleFamily().clips()))
-        tasks += [("scene", ("examples", i, config.seed, config.pen_stride, config.baseline)) for i in range(count)]
+        tasks += [("scene", ("examples", i, *scene)) for i in range(count)]
     tasks += [("flat", (c, config.baseline)) for c in real_clips(config)]
     return tasks
 
@@ -142,62 +232,87 @@ def run_bench(config: BenchConfig) -> dict:
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     tasks = tasks_of(config)
-    # long real clips first so that the workers finish together
-    order = sorted(range(len(tasks)), key=lambda k: (tasks[k][0] != "flat", k))
+    # longest first so that the workers finish together: the real clips (10-30 s of motion),
+    # then the example clips, then the synthetic instances (a few seconds each)
+    order = sorted(range(len(tasks)), key=lambda k: (_rank(tasks[k]), k))
     workers = config.workers or max(1, min(2, os.cpu_count() or 1))
     results: list = [None] * len(tasks)
+    keeper = WorstRasters()
     times: dict[str, float] = {}
     start = time.perf_counter()
     progress = Progress(TextColumn("[bold]bench[/bold]"), BarColumn(), MofNCompleteColumn(),
                         TextColumn("{task.fields[item]}"), TimeElapsedColumn(), TimeRemainingColumn(),
                         console=console)
-    with progress:
-        bar = progress.add_task("bench", total=len(tasks), item="")
+    with _executor(workers) as pool:
+        with progress:
+            bar = progress.add_task("bench", total=len(tasks), item="")
 
-        def done(k, value):
-            result, _, seconds = value
-            results[k] = result
-            name = result.get("clip") or f"{result['family']}#{result['index']}"
-            times[name] = round(seconds, 2)
-            progress.update(bar, advance=1, item=name if "failed" not in result else f"[red]{name}")
-        if workers == 1:
-            for k in order:
-                done(k, _run_task(tasks[k]))
-        else:
-            with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-                futures = {k: pool.submit(_run_task, tasks[k]) for k in order}
-                pending = dict(futures)
-                while pending:
-                    for k in list(pending):
-                        if pending[k].done():
-                            done(k, pending.pop(k).result())
-                    time.sleep(0.05)
-    scenes = [r for r in results if r is not None and "clip" not in r]
-    flats = [r for r in results if r is not None and "clip" in r]
-    report = build_report(config, scenes, flats)
-    write_report(report, out)
+            def done(k, value):
+                result, rasters, seconds = value
+                results[k] = result
+                keeper.offer(result, rasters)
+                name = result.get("clip") or f"{result['family']}#{result['index']}"
+                times[name] = round(seconds, 2)
+                progress.update(bar, advance=1, item=name if "failed" not in result else f"[red]{name}")
+            _collect({k: pool.submit(_run_task, tasks[k]) for k in order}, done)
+        scenes = [r for r in results if r is not None and "clip" not in r]
+        flats = [r for r in results if r is not None and "clip" in r]
+        report = build_report(config, scenes, flats)
+        write_report(report, out)
+        if config.plots:      # drawn by the workers too, from the rasters the instances brought back
+            worst = worst_cases(scenes)
+            plots = {"summary": pool.submit(_summary_plots_task, report, out)}
+            for family, index, why in worst:
+                result, rasters = keeper.get(family, index, scenes)
+                plots[(family, index)] = pool.submit(_worst_plot_task, result, rasters,
+                                                     out / f"worst_{family}_{index}.png", why, config.seed,
+                                                     config.pen_stride, config.baseline)
+            drawn = {}
+            _collect(plots, drawn.__setitem__)
+            report["worst_case_plots"] = [f"worst_{f}_{i}.png" for f, i, _ in worst if drawn[(f, i)]]
+            write_report(report, out)
     wall = time.perf_counter() - start
     (out / "timing.json").write_text(json.dumps({"wall_seconds": round(wall, 1), "workers": workers,
                                                  "per_item_seconds": times}, indent=1) + "\n")
-    if config.plots:
-        from terrainforge.bench.plots import plot_metrics, plot_worst_cases, plot_flat
-        plot_metrics(report, out / "metrics.png")
-        if flats:
-            plot_flat(report, out / "flat_clips.png")
-        worst = worst_cases(scenes)
-        rendered = []
-        for family, index, why in worst:
-            result, rasters, _ = _scene_task(family, index, config.seed, config.pen_stride, config.baseline,
-                                             keep_rasters=True)
-            if rasters is not None:
-                path = out / f"worst_{family}_{index}.png"
-                plot_worst_cases(result, rasters, path, why)
-                rendered.append(path.name)
-        report["worst_case_plots"] = rendered
-        write_report(report, out)
     show_table(report, console)
     console.print(f"wrote {out}/report.md, report.json and plots in {wall:.0f} s ({workers} workers)")
     return report
+
+
+WORST_OF = ("ours", "baseline")
+
+
+def _badness(result: dict, method: str) -> tuple:
+    """Sort key of the worst cases: lowest F1@5cm first, ties by the highest height error."""
+    m = result["methods"][method]
+    return (m["f5"], -np.nan_to_num(m["h_err_mean"]))
+
+
+@dataclass
+class WorstRasters:
+    """The rasters of the instances that are so far some family's worst for a method (lowest
+    `_badness`, then lowest index: the one `worst_cases` picks), kept as results arrive so that
+    the worst-case plots need no second run of their instances."""
+
+    best: dict = field(default_factory=dict)      # (family, method) -> (badness, index)
+    rasters: dict = field(default_factory=dict)   # (family, index) -> Rasters
+
+    def offer(self, result: dict, rasters) -> None:
+        if rasters is None or "failed" in result:
+            return
+        family, index = result["family"], result["index"]
+        for method in WORST_OF:
+            key = (_badness(result, method), index)
+            if (family, method) not in self.best or key < self.best[(family, method)]:
+                self.best[(family, method)] = key
+        self.rasters[(family, index)] = rasters
+        kept = {(f, i) for (f, _), (_, i) in self.best.items()}
+        self.rasters = {k: v for k, v in self.rasters.items() if k in kept}
+
+    def get(self, family: str, index: int, scenes: list[dict]):
+        """(result, rasters) of an instance, rasters None if not kept."""
+        result = next(r for r in scenes if r["family"] == family and r["index"] == index)
+        return result, self.rasters.get((family, index))
 
 
 def worst_cases(scenes: list[dict]) -> list[tuple[str, int, str]]:
@@ -206,9 +321,8 @@ def worst_cases(scenes: list[dict]) -> list[tuple[str, int, str]]:
     picked = []
     for family in sorted({r["family"] for r in scenes if "failed" not in r}):
         rows = [r for r in scenes if r["family"] == family and "failed" not in r]
-        for method in ("ours", "baseline"):
-            worst = min(rows, key=lambda r: (r["methods"][method]["f5"],
-                                             -np.nan_to_num(r["methods"][method]["h_err_mean"])))
+        for method in WORST_OF:
+            worst = min(rows, key=lambda r: _badness(r, method))
             key = (family, worst["index"])
             if key not in [(f, i) for f, i, _ in picked]:
                 picked.append((family, worst["index"], f"worst F1@5cm of {method}"))

@@ -280,25 +280,13 @@ def _posture_with(base: np.ndarray, **joints) -> np.ndarray:
 def _geom_distance(qpos_row: np.ndarray, terrain: Terrain, geoms, box: int) -> float:
     """Smallest signed distance of the named robot geoms to box `box` at one configuration."""
     import mujoco
-    model = _scene_cache(terrain)
+    model = check.cached_scene_model(terrain)
     data = mujoco.MjData(model)
     data.qpos[:] = qpos_row
     mujoco.mj_kinematics(model, data)
     sid = model.geom(f"box{box}").id
     fromto = np.zeros(6)
     return min(mujoco.mj_geomDistance(model, data, model.geom(g).id, sid, 0.5, fromto) for g in geoms)
-
-
-_SCENES: dict = {}
-
-
-def _scene_cache(terrain: Terrain):
-    key = tuple((b.center, b.half_size, b.quat) for b in terrain.boxes)
-    if key not in _SCENES:
-        if len(_SCENES) > 8:
-            _SCENES.clear()
-        _SCENES[key] = check.scene_model(terrain)
-    return _SCENES[key]
 
 
 HAND_GEOMS = {0: ("left_hand_collision", "left_wrist_collision"),
@@ -859,7 +847,7 @@ def _land_segment(plan: Plan, t0: float, t1: float) -> None:
 def _torso_contact(q: np.ndarray, terrain: Terrain, box: int) -> tuple[float, np.ndarray]:
     """(signed distance, contact point in the torso_link frame) of the torso capsule to box `box`."""
     import mujoco
-    model = _scene_cache(terrain)
+    model = check.cached_scene_model(terrain)
     data = mujoco.MjData(model)
     data.qpos[:] = q
     mujoco.mj_kinematics(model, data)
@@ -1121,7 +1109,7 @@ def _toe_pivot(plan: Plan, k: int, t0: float, t1: float, t2: float, t3: float, p
 def _geom_contact(q: np.ndarray, terrain: Terrain, geom: str, body: str, box: int) -> tuple[float, np.ndarray]:
     """(signed distance, nearest point in `body`'s frame) of robot geom `geom` to box `box`."""
     import mujoco
-    model = _scene_cache(terrain)
+    model = check.cached_scene_model(terrain)
     data = mujoco.MjData(model)
     data.qpos[:] = q
     mujoco.mj_kinematics(model, data)

@@ -14,6 +14,7 @@ from the previous solution, so a frame typically converges in 2-4 iterations (~1
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -105,11 +106,13 @@ class G1IK:
             raise ValueError("robot joints are not in the G1 order")
         self.lo = m.jnt_range[1:, 0].copy()
         self.hi = m.jnt_range[1:, 1].copy()
+        # the active set's thresholds, computed once: beyond a limit, at a limit
+        self._beyond = (self.lo - 1e-9, self.hi + 1e-9)
+        self._at = (self.lo + 1e-6, self.hi - 1e-6)
+        self._quat = (np.zeros(4), np.zeros(4))     # scratch of `_rot_err`
         w = self.weights
         leg = np.array(["hip" in n or "knee" in n or "ankle" in n for n in names])
         self.posture_w = np.concatenate([np.zeros(6), np.where(leg, w.posture_legs, w.posture_upper)])
-        self._jp = np.zeros((3, m.nv))
-        self._jr = np.zeros((3, m.nv))
 
     # ---------------------------------------------------------------- kinematics helpers
     def forward(self, qpos: np.ndarray) -> mujoco.MjData:
@@ -123,47 +126,46 @@ class G1IK:
         d = self.forward(qpos) if qpos is not None else self.data
         return np.array([d.xpos[b] + d.xmat[b].reshape(3, 3) @ SOLE_OFFSET for b in self.foot_ids])
 
-    @staticmethod
-    def _rot_err(target_quat, cur_quat) -> np.ndarray:
-        """World-frame rotation vector taking cur to target."""
-        neg = np.zeros(4)
+    def _rot_err(self, out: np.ndarray, target_quat, cur_quat) -> None:
+        """World-frame rotation vector taking cur to target, written into `out` (3,)."""
+        neg, dq = self._quat
         mujoco.mju_negQuat(neg, cur_quat)
-        dq = np.zeros(4)
         mujoco.mju_mulQuat(dq, target_quat, neg)
-        vel = np.zeros(3)
-        mujoco.mju_quat2Vel(vel, dq, 1.0)
-        return vel
+        mujoco.mju_quat2Vel(out, dq, 1.0)
 
-    def _residuals(self, t: IKTarget):
-        """Stacked (J, e, w) for the current data."""
-        m, d, w = self.model, self.data, self.weights
-        rows_j, rows_e, rows_w = [], [], []
-        jp, jr = self._jp, self._jr
-        mujoco.mj_jacBody(m, d, jp, jr, self.pelvis_id)
-        rows_j += [jp.copy(), jr.copy()]
-        rows_e += [t.pelvis_pos - d.xpos[self.pelvis_id], self._rot_err(t.pelvis_quat, d.xquat[self.pelvis_id])]
-        rows_w += [w.pelvis_pos, w.pelvis_rot]
-        for k, b in enumerate(self.foot_ids):
-            point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ SOLE_OFFSET
-            mujoco.mj_jac(m, d, jp, jr, point, b)
-            rows_j += [jp.copy(), jr.copy()]
-            yaw = float(t.foot_yaw[k])
+    def _layout(self, t: IKTarget):
+        """What a target's rows need that no iteration changes: (foot orientation targets, the
+        palms it constrains, the weight of every row). Task order, 3 rows each: pelvis position,
+        pelvis rotation, per foot position and rotation, then each constrained palm."""
+        w = self.weights
+        foot_quat, rows_w = [], [w.pelvis_pos, w.pelvis_rot]
+        for k in range(2):
             pitch = 0.0 if t.foot_pitch is None else float(t.foot_pitch[k])
-            rows_e += [t.foot_pos[k] - point, self._rot_err(quat_from_rpy(0.0, pitch, yaw), d.xquat[b])]
+            foot_quat.append(quat_from_rpy(0.0, pitch, float(t.foot_yaw[k])))
             fw = 1.0 if t.foot_weight is None else float(t.foot_weight[k])
             rows_w += [w.foot_pos * fw, w.foot_rot * fw]
-        if t.palm_pos is not None:
-            for k, s in enumerate(self.palm_ids):
-                if np.all(np.isfinite(t.palm_pos[k])):
-                    mujoco.mj_jacSite(m, d, jp, None, s)
-                    rows_j.append(jp.copy())
-                    rows_e.append(t.palm_pos[k] - d.site_xpos[s])
-                    rows_w.append(w.palm_pos)
-        J = np.concatenate(rows_j)
-        e = np.concatenate(rows_e)
-        wv = np.repeat(rows_w, 3)
-        self._groups = [np.abs(x).max() for x in rows_e]
-        return J, e, wv
+        palms = [] if t.palm_pos is None else [k for k in range(2) if np.all(np.isfinite(t.palm_pos[k]))]
+        rows_w += [w.palm_pos] * len(palms)
+        return foot_quat, palms, np.repeat(rows_w, 3)
+
+    def _residuals(self, t: IKTarget, layout, J: np.ndarray, e: np.ndarray) -> None:
+        """Fill the stacked task Jacobian `J` (rows, nv) and errors `e` (rows,) for the current
+        data, in place (the solver's inner loop: no per-iteration stacking)."""
+        m, d = self.model, self.data
+        foot_quat, palms, _ = layout
+        mujoco.mj_jacBody(m, d, J[0:3], J[3:6], self.pelvis_id)
+        e[0:3] = t.pelvis_pos - d.xpos[self.pelvis_id]
+        self._rot_err(e[3:6], t.pelvis_quat, d.xquat[self.pelvis_id])
+        for k, b in enumerate(self.foot_ids):
+            r = 6 + 6 * k
+            point = d.xpos[b] + d.xmat[b].reshape(3, 3) @ SOLE_OFFSET
+            mujoco.mj_jac(m, d, J[r:r + 3], J[r + 3:r + 6], point, b)
+            e[r:r + 3] = t.foot_pos[k] - point
+            self._rot_err(e[r + 3:r + 6], foot_quat[k], d.xquat[b])
+        for j, k in enumerate(palms):
+            r, s = 18 + 3 * j, self.palm_ids[k]
+            mujoco.mj_jacSite(m, d, J[r:r + 3], None, s)
+            e[r:r + 3] = t.palm_pos[k] - d.site_xpos[s]
 
     # ---------------------------------------------------------------- solver
     def solve(self, target: IKTarget, q0: np.ndarray | None = None, posture: np.ndarray | None = None):
@@ -179,6 +181,29 @@ class G1IK:
                 return q2, info2
         return q, info
 
+    def _step(self, H: np.ndarray, g: np.ndarray, diag: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The damped Gauss-Newton step, re-solved with the joints frozen that sit at a limit the
+        step would push them further out of (a small active set, at most 3 passes)."""
+        nv = self.model.nv
+        free = None         # all free: the usual case, the same values as the reduced system, unindexed
+        for _ in range(3):
+            if free is None:
+                dq = np.linalg.solve(H + np.diag(diag), g)
+            else:
+                dq = np.zeros(nv)
+                dq[free] = np.linalg.solve(H[np.ix_(free, free)] + np.diag(diag[free]), g[free])
+            dj, qj = dq[6:], q[7:]
+            moved, down, up = qj + dj, dj < 0, dj > 0
+            viol = ((moved < self._beyond[0]) & down) | ((moved > self._beyond[1]) & up)
+            if not viol.any():
+                break
+            at_lim = viol & (((qj <= self._at[0]) & down) | ((qj >= self._at[1]) & up))
+            if not at_lim.any():
+                break
+            free = np.ones(nv, bool) if free is None else free
+            free[6:][at_lim] = False
+        return dq
+
     def _solve(self, target: IKTarget, q0: np.ndarray | None = None, posture: np.ndarray | None = None):
         """Returns (qpos (36,), info dict with `iters`, `err` (max task error, m / rad))."""
         m = self.model
@@ -188,13 +213,17 @@ class G1IK:
             q[:3] = target.pelvis_pos
             q[3:7] = target.pelvis_quat
         lam0 = self.weights.damping
+        layout = self._layout(target)
+        wv = layout[2]
+        J, e = np.zeros((len(wv), m.nv)), np.zeros(len(wv))
         err = prev_err = np.inf
         it = 0
         for it in range(1, self.max_iters + 1):
             self.forward(q)
-            J, e, wv = self._residuals(target)
-            err = float(np.abs(e).max())
-            groups = list(self._groups)
+            self._residuals(target, layout, J, e)
+            abs_e = np.abs(e)
+            err = float(abs_e.max())
+            groups = abs_e.reshape(-1, 3).max(axis=1)
             if err < self.tol:
                 it -= 1
                 break
@@ -208,18 +237,8 @@ class G1IK:
             post[6:] = q_nom[7:] - q[7:]
             g += self.posture_w * post
             diag = self.posture_w + lam0 + 1e-3 * float(e @ (wv * e))
-            free = np.ones(m.nv, bool)
-            for _ in range(3):
-                Hs = H[np.ix_(free, free)] + np.diag(diag[free])
-                dq = np.zeros(m.nv)
-                dq[free] = np.linalg.solve(Hs, g[free])
-                qj = q[7:] + dq[6:]
-                viol = ((qj < self.lo - 1e-9) & (dq[6:] < 0)) | ((qj > self.hi + 1e-9) & (dq[6:] > 0))
-                at_lim = viol & (((q[7:] <= self.lo + 1e-6) & (dq[6:] < 0)) | ((q[7:] >= self.hi - 1e-6) & (dq[6:] > 0)))
-                if not at_lim.any():
-                    break
-                free[6:][at_lim] = False
-            norm = np.linalg.norm(dq)
+            dq = self._step(H, g, diag, q)
+            norm = math.sqrt(dq.dot(dq))     # what np.linalg.norm computes, without its overhead
             if norm > 0.5:
                 dq *= 0.5 / norm
             mujoco.mj_integratePos(m, q, dq, 1.0)

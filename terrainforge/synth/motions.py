@@ -236,8 +236,8 @@ def seat_distances(qpos: np.ndarray, terrain: Terrain, box: int = 0) -> np.ndarr
     """(T, 5) signed distance of the pelvis sphere, hip and thigh capsules (`SEAT_GEOMS`) to box `box`."""
     import mujoco
 
-    from terrainforge.synth.check import scene_model
-    model = scene_model(terrain)
+    from terrainforge.synth.check import cached_scene_model
+    model = cached_scene_model(terrain)
     data = mujoco.MjData(model)
     gids = [model.geom(n).id for n in SEAT_GEOMS]
     sid = model.geom(f"box{box}").id
