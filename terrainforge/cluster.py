@@ -2,7 +2,9 @@
 
 Two points are linked when they are near (`radius`), their support normals agree (`normal_cos`)
 and each lies close to the other's tangent plane (`plane_offset`): two treads of a staircase
-10 cm apart in height never link, however close in plan.
+10 cm apart in height never link, however close in plan. Two points that both face up
+(`up_cos`) are points of a horizontal support: they link when their rest heights (where their
+proxies rest on a horizontal top) are within `plane_offset`, whatever the tilt of their normals.
 """
 
 from __future__ import annotations
@@ -23,25 +25,33 @@ class ClusterParams:
     normal_cos: least cosine between linked support normals.
     plane_offset: largest distance (m) of a neighbour from a point's tangent plane.
     min_samples: DBSCAN core-point size (neighbours including the point).
-    min_points: smallest cluster kept as a support."""
+    min_points: smallest cluster kept as a support.
+    up_cos: support normals with z above this face up; two such points link by the difference of
+        their rest heights alone: on the curved proxies that rest on one top (two knees on a
+        platform, both hips on a seat) the samples that stop tilt every way, and a tilted normal's
+        tangent plane rises steeply across the 20 cm between the knees."""
 
-    radius: float = 0.2
+    radius: float = 0.25
     normal_cos: float = 0.85
     plane_offset: float = 0.03
     min_samples: int = 3
     min_points: int = 8
+    up_cos: float = 0.8
 
 
 def affinity_graph(position: np.ndarray, support_normal: np.ndarray,
-                   params: ClusterParams) -> sparse.csr_matrix:
+                   params: ClusterParams, rest: np.ndarray | None = None) -> sparse.csr_matrix:
     """Sparse distance graph holding only the edges that pass the normal and plane tests."""
+    rest = position if rest is None else rest
     graph = radius_neighbors_graph(position, params.radius, mode="distance", include_self=False).tocoo()
     i, j = graph.row, graph.col
     delta = position[j] - position[i]
     aligned = np.einsum("ki,ki->k", support_normal[i], support_normal[j]) > params.normal_cos
     coplanar = (np.abs(np.einsum("ki,ki->k", delta, support_normal[i])) < params.plane_offset) & \
                (np.abs(np.einsum("ki,ki->k", delta, support_normal[j])) < params.plane_offset)
-    keep = aligned & coplanar
+    up = support_normal[:, 2] > params.up_cos
+    level = up[i] & up[j]
+    keep = np.where(level, np.abs(rest[j, 2] - rest[i, 2]) < params.plane_offset, aligned & coplanar)
     # DBSCAN reads only stored entries; a zero distance must stay stored, hence the floor.
     values = np.maximum(graph.data[keep], 1e-9)
     return sparse.csr_matrix((values, (i[keep], j[keep])), shape=graph.shape)
@@ -52,7 +62,7 @@ def cluster_contacts(contacts: Contacts, params: ClusterParams = ClusterParams()
     n = len(contacts)
     if n < params.min_points:
         return np.full(n, -1)
-    graph = affinity_graph(contacts.position, -contacts.normal, params)
+    graph = affinity_graph(contacts.position, -contacts.normal, params, contacts.rest)
     labels = DBSCAN(eps=params.radius, min_samples=params.min_samples,
                     metric="precomputed").fit_predict(graph)
     sizes = np.bincount(labels[labels >= 0]) if (labels >= 0).any() else np.zeros(0, int)

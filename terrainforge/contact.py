@@ -26,6 +26,12 @@ class ContactParams:
     """smoothing_window: Savitzky-Golay window (s); polyorder: its polynomial order.
     still_normal_speed / still_tangent_speed: speeds (m/s) below which a sample counts as still.
     decel: normal deceleration (m/s^2) that marks an impact; decel_window: how recent it must be (s).
+    seat_links / seat_decel: links that sit (pelvis, hips, thighs) and their impact threshold
+        (m/s^2): a body lowers itself onto a seat more gently than a foot lands on a step (the
+        hips arrive at 0.15 m/s and stop within 0.15 s, about 1 m/s^2 after smoothing); the
+        upward-support rule, the implied-solid probes and the two-sided-seat rule guard them.
+        seat_min_duration: their shortest contact (s): a body sits for a while, while the bottom of
+        a squat (lifting a box from the floor) pauses for a moment.
     decel_alignment: least cosine between the deceleration and the normal: a support stops motion
         into it, so a body that stops moving sideways makes no contact on its down-facing side.
     max_displacement: drift (m) from the contact's start that ends it; slide_speed (m/s) likewise.
@@ -34,11 +40,30 @@ class ContactParams:
     upward_links / upward_cos: links that can only rest on a support from above (feet, legs, pelvis):
         their contacts count only where the support's normal is within acos(upward_cos) of up.
         Torso (lying, backrest) and hands (tables, walls) may touch supports facing any way.
-    carried_links: links whose impact is measured relative to the root: a hand that stops because
-        the whole body stopped (landing on a seat, a hop) was carried, it did not touch anything.
+    overhead_links / overhead_cos: links whose contacts do not count on supports facing down, with
+        a normal's z below -overhead_cos (hands and forearms: an arm that stops at the top of its
+        swing stops its upward-facing side).
+    carried_links: links whose impact is measured relative to the body that carries them: a hand that
+        stops because the whole body stopped (landing on a seat, a hop, lying back onto a bench with
+        the arms held up) was carried, it did not touch anything.
+        carriers: (carried link, carrier link) pairs: the impact must show both relative to the root's
+        translation (above carried_decel) and relative to the carrier's rigid-body motion at the
+        sample (translation, rotation and centripetal terms), above carrier_decel: an arm held still
+        on a torso that pitches back and stops decelerates in the world and relative to the root,
+        not relative to the torso. carrier_decel is low: hands that land on a box the body leans
+        onto stop while the torso decelerates too, so their motion relative to it changes less.
+        "root" as the carrier: the root's translation only (when the whole body pitches back and
+        stops it is the torso that touches a support, so the torso's own rotation stays in its
+        measure).
         carried_decel: their impact threshold (m/s^2): hands are placed on a table gently, and the
         relative measure already discounts the body's own stops. carried_min_duration: their shortest
         contact (s): a hand rests on a table for a while, an arm swing pauses for a moment.
+    rest_min_cos: each contact also records where its proxy would rest on a horizontal support (the
+        lower surface under the sample: a seated hip's side samples stop too, and the seat is under
+        the capsule, not under them); a cylinder tilted more than acos(rest_min_cos) from the
+        horizontal counts as tilted that much. rest_reach: a proxy's lowest point within this plan
+        distance (m) of the sample's rest point replaces it (a tilted hip capsule rests on its low
+        end even when only samples on its upper half stopped along their normals).
     chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
 
     smoothing_window: float = 0.14
@@ -46,6 +71,9 @@ class ContactParams:
     still_normal_speed: float = 0.06
     still_tangent_speed: float = 0.06
     decel: float = 2.0
+    seat_links: tuple = ("pelvis", "hip", "thigh")
+    seat_decel: float = 1.0
+    seat_min_duration: float = 0.5
     decel_alignment: float = 0.7
     decel_window: float = 0.2
     max_displacement: float = 0.03
@@ -54,9 +82,15 @@ class ContactParams:
     initial_band: float = 0.02
     upward_links: tuple = ("foot", "shin", "thigh", "hip", "pelvis")
     upward_cos: float = 0.8
+    overhead_links: tuple = ("hand", "forearm")
+    overhead_cos: float = 0.2
     carried_links: tuple = ("hand", "forearm", "torso")
+    carriers: tuple = (("hand", "torso"), ("forearm", "torso"), ("torso", "root"))
     carried_decel: float = 1.5
+    carrier_decel: float = 0.5
     carried_min_duration: float = 0.4
+    rest_min_cos: float = 0.5
+    rest_reach: float = 0.06
 
 
 @dataclass(frozen=True)
@@ -70,18 +104,27 @@ class Contacts:
     first_frame: np.ndarray  # (P,)
     last_frame: np.ndarray   # (P,) inclusive
     link_names: tuple[str, ...]
+    # (P, 3) mean over the span of the point where the sample's proxy would rest on a horizontal
+    # support: the proxy's lower surface under the sample's cross-section (None: the positions)
+    rest_position: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.position.shape[0])
 
+    @property
+    def rest(self) -> np.ndarray:
+        """Where each contact's proxy rests on a horizontal support (the positions when unknown)."""
+        return self.position if self.rest_position is None else self.rest_position
+
     def subset(self, mask: np.ndarray) -> "Contacts":
+        rest = None if self.rest_position is None else self.rest_position[mask]
         return Contacts(self.position[mask], self.normal[mask], self.link[mask], self.sample[mask],
-                        self.first_frame[mask], self.last_frame[mask], self.link_names)
+                        self.first_frame[mask], self.last_frame[mask], self.link_names, rest)
 
 
 def empty_contacts(link_names: tuple[str, ...]) -> Contacts:
     z3, z = np.zeros((0, 3)), np.zeros(0, dtype=int)
-    return Contacts(z3, z3, z, z, z, z, link_names)
+    return Contacts(z3, z3, z, z, z, z, link_names, z3)
 
 
 def odd_window(seconds: float, fps: float, polyorder: int, num_frames: int) -> int:
@@ -102,20 +145,27 @@ def kinematics(pos: np.ndarray, fps: float, params: ContactParams):
     return smooth, vel, acc
 
 
-def contact_onsets(vel: np.ndarray, acc: np.ndarray, nrm: np.ndarray, fps: float,
-                   params: ContactParams, decel: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+def contact_onsets(vel: np.ndarray, acc, nrm: np.ndarray, fps: float,
+                   params: ContactParams, decel=None) -> tuple[np.ndarray, np.ndarray]:
     """(start allowed, tangential speed), both (T, K): still now, and an impact in the recent past.
-    `acc` is the acceleration the impact test reads (relative to the root for carried links)."""
+    `acc` is the acceleration the impact test reads (relative to the root for carried links), or
+    a tuple of such measures with a tuple of thresholds `decel`: the impact must then show in
+    every one of them."""
     v_n = np.einsum("tki,tki->tk", vel, nrm)
-    a_n = np.einsum("tki,tki->tk", acc, nrm)
     v_t = np.linalg.norm(vel - v_n[..., None] * nrm, axis=-1)
     still = (np.abs(v_n) < params.still_normal_speed) & (v_t < params.still_tangent_speed)
-    aligned = -a_n >= params.decel_alignment * np.linalg.norm(acc, axis=-1)
     width = max(1, int(round(params.decel_window * fps)))
-    # maximum over [t - width + 1, t]: a trailing window
-    impact = maximum_filter1d(np.where(aligned, -a_n, 0.0), size=width, axis=0,
-                              origin=(width - 1) // 2, mode="nearest")
-    return still & (impact > (params.decel if decel is None else decel)), v_t
+    measures = acc if isinstance(acc, tuple) else (acc,)
+    limits = decel if isinstance(decel, tuple) else (params.decel if decel is None else decel,) * len(measures)
+    start = still
+    for a, limit in zip(measures, limits):
+        a_n = np.einsum("tki,tki->tk", a, nrm)
+        aligned = -a_n >= params.decel_alignment * np.linalg.norm(a, axis=-1)
+        # maximum over [t - width + 1, t]: a trailing window
+        recent = maximum_filter1d(np.where(aligned, -a_n, 0.0), size=width, axis=0,
+                                  origin=(width - 1) // 2, mode="nearest")
+        start = start & (recent > limit)
+    return start, v_t
 
 
 def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
@@ -167,6 +217,60 @@ def _at(pose: np.ndarray, local: np.ndarray, translate: bool) -> np.ndarray:
     return out + pose[:, None, :3].astype(np.float32) if translate else out
 
 
+def carrier_geoms(replay: Replay, params: ContactParams) -> dict[int, int]:
+    """Carrier of each sample link that has one: a collision geom index (its body's rigid motion is
+    removed), or -1 for the root's translation only."""
+    G = replay.geom_pos.shape[1]
+    out: dict[int, int] = {}
+    for li, name in enumerate(replay.link_names):
+        for carried, carrier in params.carriers:
+            if not name.endswith(carried):
+                continue
+            if carrier == "root":
+                out[li] = -1
+            else:
+                geoms = [g for g in range(G) if replay.geom_link[g] == carrier]
+                if geoms:
+                    out[li] = geoms[0]
+            break
+    return out
+
+
+def carried_acceleration(smooth: np.ndarray, smooth_pose: np.ndarray, acc_pose: np.ndarray) -> np.ndarray:
+    """(T, K, 3) acceleration that points at `smooth` (T, K, 3) would have if rigidly attached, at
+    each frame, to the body whose smoothed pose and its second derivative are (T, 12)."""
+    origin, rot = smooth_pose[:, :3], smooth_pose[:, 3:].reshape(-1, 3, 3)
+    local = np.einsum("tji,tkj->tki", rot, smooth - origin[:, None, :])     # R^T (p - o)
+    return acc_pose[:, None, :3] + np.einsum("tij,tkj->tki", acc_pose[:, 3:].reshape(-1, 3, 3), local)
+
+
+def rest_points(replay: Replay, g: int, local: np.ndarray, first: int, last: int,
+                min_cos: float, reach: float) -> np.ndarray:
+    """(n, 3) mean over frames first..last of where the proxy g, near each sample (local positions in
+    the geom frame, capsule axis along z), would rest on a horizontal support: the proxy's lowest
+    point when that lies within `reach` in plan of the sample's cross-section (a tilted hip capsule
+    rests on its low end, whichever of its samples stopped); otherwise below an end-cap or sphere
+    sample its sphere's lowest point, below a cylinder sample the cylinder's lower surface under
+    the axis point (r / cos(tilt) below it; tilts beyond acos(min_cos) count as that), as for a
+    long shin that rests on a platform near one end and slopes down past its edge."""
+    half = 0.5 * float(np.linalg.norm(replay.seg_b[0, g] - replay.seg_a[0, g]))
+    radius = float(replay.radius[g])
+    s = np.clip(local[:, 2], -half, half)
+    cap = np.abs(local[:, 2]) > half + 1e-9
+    pos = replay.geom_pos[first:last + 1, g]                     # (n_t, 3)
+    axis = replay.geom_rot[first:last + 1, g][:, :, 2]          # (n_t, 3)
+    centre = pos[:, None, :] + axis[:, None, :] * s[None, :, None]
+    drop = np.where(cap[None, :], radius,
+                    radius / np.maximum(np.sqrt(np.maximum(1.0 - axis[:, 2:3] ** 2, 0.0)), min_cos))
+    centre[..., 2] -= drop
+    low_end = pos - np.sign(axis[:, 2:3] + 1e-12) * half * axis        # (n_t, 3)
+    low_end[:, 2] -= radius
+    near = np.linalg.norm(centre[..., :2] - low_end[:, None, :2], axis=-1) <= reach
+    near &= low_end[:, None, 2] < centre[..., 2]
+    rest = np.where(near[..., None], np.broadcast_to(low_end[:, None, :], centre.shape), centre)
+    return rest.mean(axis=0)
+
+
 def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> Contacts:
     """The contact point cloud of a replayed clip, one proxy's samples at a time."""
     T, fps = replay.num_frames, replay.fps
@@ -175,8 +279,11 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
     lowest = replay.samples_at(0)[:, 2].min()
     min_frames = int(np.ceil(params.min_duration * fps))
     carried_frames = int(np.ceil(params.carried_min_duration * fps))
+    seat_frames = int(np.ceil(params.seat_min_duration * fps))
     _, _, root_acc = kinematics(replay.root_pos[:, None, :], fps, params)
     carried_link = np.array([any(n.endswith(k) for k in params.carried_links) for n in replay.link_names], bool)
+    seat_link = np.array([any(n.endswith(k) for k in params.seat_links) for n in replay.link_names], bool)
+    carrier_of = carrier_geoms(replay, params)
     smooth_pose, vel_pose, acc_pose = geom_kinematics(replay, params)
     raw_pose = np.concatenate([replay.geom_pos, replay.geom_rot.reshape(T, -1, 9)], axis=2)
     rows = []
@@ -187,21 +294,31 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         vel = _at(vel_pose[:, g], local, True)
         acc = _at(acc_pose[:, g], local, True)
         nrm = _at(raw_pose[:, g], local_n, False)
-        carried = carried_link[replay.sample_link[index[0]]]
+        link = replay.sample_link[index[0]]
+        carried = carried_link[link]
+        decel = params.seat_decel if seat_link[link] else params.decel
         if carried:
-            acc = acc - root_acc.astype(np.float32)
-        start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params,
-                                       params.carried_decel if carried else params.decel)
+            carrier = carrier_of.get(link, -1)
+            relative = acc - root_acc.astype(np.float32)
+            if carrier < 0 or carrier == g:
+                acc, decel = relative, params.carried_decel
+            else:
+                acc = (relative, acc - carried_acceleration(smooth, smooth_pose[:, carrier],
+                                                            acc_pose[:, carrier]).astype(np.float32))
+                decel = (params.carried_decel, params.carrier_decel)
+        start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
         first = _at(raw_pose[:1, g], local, True)[0]
         supporting = first[:, 2] < lowest + params.initial_band
         start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)
-        shortest = carried_frames if carried else min_frames
+        shortest = carried_frames if carried else (seat_frames if seat_link[link] else min_frames)
         for k, a, b in run_state_machine(smooth, start_ok, v_t, params):
             if b - a + 1 < shortest:
                 continue
             n = nrm[a:b + 1, k].mean(axis=0, dtype=np.float64)
+            rest = rest_points(replay, g, local[k:k + 1], a, b, params.rest_min_cos,
+                               params.rest_reach)[0]
             rows.append((smooth[a:b + 1, k].mean(axis=0, dtype=np.float64), n / max(np.linalg.norm(n), 1e-9),
-                         replay.sample_link[index[k]], index[k], a, b))
+                         replay.sample_link[index[k]], index[k], a, b, rest))
     if not rows:
         return empty_contacts(replay.link_names)
     rows.sort(key=lambda r: (r[3], r[4]))  # by sample, then start
@@ -209,13 +326,18 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         position=np.array([r[0] for r in rows]), normal=np.array([r[1] for r in rows]),
         link=np.array([r[2] for r in rows], int), sample=np.array([r[3] for r in rows], int),
         first_frame=np.array([r[4] for r in rows], int), last_frame=np.array([r[5] for r in rows], int),
-        link_names=replay.link_names)
+        link_names=replay.link_names, rest_position=np.array([r[6] for r in rows]))
 
 
 def plausible_supports(contacts: Contacts, params: ContactParams = ContactParams()) -> Contacts:
     """Drop contacts that no static support could make: a shin or foot held against a wall-like
-    surface is a leg pausing mid-stride, not a support."""
+    surface is a leg pausing mid-stride, not a support; a hand or forearm held up against a
+    surface facing down (a ceiling) is an arm that stopped at the top of its swing (a strike, a
+    pose, arms raised while lying), nothing in motion data holds a hand from above."""
     names = np.array(contacts.link_names)[contacts.link] if len(contacts) else np.zeros(0, str)
     legs = np.array([any(n.endswith(k) for k in params.upward_links) for n in names], bool)
-    upward = -contacts.normal[:, 2] > params.upward_cos
-    return contacts.subset(~legs | upward)
+    arms = np.array([any(n.endswith(k) for k in params.overhead_links) for n in names], bool)
+    support_z = -contacts.normal[:, 2]
+    upward = support_z > params.upward_cos
+    overhead = support_z < -params.overhead_cos
+    return contacts.subset((~legs | upward) & ~(arms & overhead))

@@ -23,50 +23,127 @@ from terrainforge.penetration import RobotVolume
 @dataclass(frozen=True)
 class ExpandParams:
     """max_growth: furthest (m) a side face moves out; iterations: binary-search steps.
-    tolerance: depth (m) by which the robot may touch a box (its own contact surface included).
+    tolerance: depth (m) by which the robot may touch the box its contacts imply (its own contact
+        surface included), at most tolerance_share of a proxy's radius (a 1 cm sole capsule may
+        not lie wholly inside a box: a foot standing on the floor next to a tread). growth_tolerance: the same for the volume added by growth, for every link
+        (no deeper than the settle stage's limit, so that growth never overshoots what settle would
+        take back, possibly by lowering the whole top).
     contact_tolerance: the same for the links that made the box's contacts, during those contacts
         and `contact_padding` frames around them (soles sink into real supports by centimetres,
         and a link is already on the support just before it comes to rest); it applies to the box
-        the contacts imply, while volume added by growth must clear every link by `tolerance`.
+        the contacts imply, while volume added by growth must clear every link by `growth_tolerance`.
+    top_sink: depth (m) by which the links that made a horizontal box's contacts may enter it through
+        its top at any frame, not only during their detected contacts: a seated hip keeps resting on
+        the seat after it rolled back (reclining, leaning on a backrest) and its contact span ended,
+        without a new impact to start another. Only the top: passing through a side face is not
+        resting on it. (The settle stage then lowers the top to the sunken surface.)
+    growth_sink: the same over grown volume (m, at least growth_tolerance): thighs that rest
+        level with a seat reach past its front edge, and growth must not follow them there. Within
+        `contact_padding` frames of a contact's start (the impact), top_sink applies to grown volume
+        too: a body landing on a seat sinks into it for a moment and rebounds.
     min_thickness: thinnest (m) horizontal box kept when the robot passes beneath it.
     max_shrink: furthest (m) a side face is pulled in when the initial box meets the robot (a seat's
         front edge under the thighs hanging over it; parts carried past the edge leave contacts too).
     thin_links: horizontal supports touched only by these (a table under the hands) grow as a slab
-        first and then reach down as far as the robot allows, instead of standing on the floor first.
+        first and then reach down as far as the robot allows, instead of standing on the floor first,
+        but by at most thin_max_depth (m) below their top: what lies under a surface only the hands
+        touched is not observable, and a table top is a few centimetres thick (the free space under
+        a table is what a height field cannot hold).
     min_supported: least share of the box's contacts that must stay on a shrunk contact face;
         a patch the robot keeps moving through is no support. face_band: contacts within this (m)
-        of the face count as touching it."""
+        of the face count as touching it.
+    patch_half: half size (m) of the patch a contact implies by itself (the fit's padding): the
+        initial box is first reduced to the contacts whose own patch is clear (`prune_to_clear`).
+    top_drop / drop_step: before growth a horizontal box's top comes down by up to top_drop (m)
+        to the lowest proxy resting level on its footprint (its lower surface there varying by at
+        most level_span m; `resting_drop`; proxies sampled every drop_step m along their segments).
+    obstacle_margin: a grown slab meets another primitive only where it does so at least this far
+        (m) inside its extent across the growth direction: a face growing along a neighbour's side
+        (the next tread, grown up to this one) must not stop at once because the two boxes came out
+        of their own minimum-area rectangles a fraction of a degree apart."""
 
     max_growth: float = 0.2
     iterations: int = 10
     tolerance: float = 0.01
+    tolerance_share: float = 0.5
+    growth_tolerance: float = 0.005
     contact_tolerance: float = 0.03
     contact_padding: int = 10
+    top_sink: float = 0.03
+    growth_sink: float = 0.005
     min_thickness: float = 0.04
     max_shrink: float = 0.06
     thin_links: tuple = ("hand", "forearm")
+    thin_max_depth: float = 0.1
     min_supported: float = 0.6
     face_band: float = 0.015
+    patch_half: float = 0.02
+    top_drop: float = 0.02
+    drop_step: float = 0.01
+    level_span: float = 0.01
+    obstacle_margin: float = 0.01
+
+
+def segment_box_distance(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                         iterations: int = 40) -> np.ndarray:
+    """(M,) distance from each segment a-b (M, 3) to the axis-aligned box [lo, hi] ((3,) or (M, 3);
+    0 where they meet). The distance to a convex set along a segment is convex in the segment
+    parameter, so a golden-section search finds its minimum."""
+    centre, half = (lo + hi) / 2, (hi - lo) / 2
+
+    def dist(t):
+        p = a + t[:, None] * (b - a)
+        return np.linalg.norm(np.maximum(np.abs(p - centre) - half, 0.0), axis=1)
+
+    ratio = (np.sqrt(5.0) - 1) / 2
+    t0, t1 = np.zeros(len(a)), np.ones(len(a))
+    u, v = t1 - ratio * (t1 - t0), t0 + ratio * (t1 - t0)
+    fu, fv = dist(u), dist(v)
+    for _ in range(iterations):
+        left = fu <= fv
+        t1 = np.where(left, v, t1)
+        t0 = np.where(left, t0, u)
+        u_new = np.where(left, t1 - ratio * (t1 - t0), v)
+        v_new = np.where(left, u, t0 + ratio * (t1 - t0))
+        u, v = u_new, v_new
+        fu_new = np.where(left, dist(u), fv)
+        fv_new = np.where(left, fu, dist(v))
+        fu, fv = fu_new, fv_new
+    return np.minimum.reduce([fu, fv, dist(np.zeros(len(a))), dist(np.ones(len(a)))])
 
 
 @dataclass(frozen=True)
 class LocalCapsules:
-    """The robot's proxies near one box, in the box's frame, with per-capsule tolerances."""
+    """The robot's proxies near one box, in the box's frame, with per-capsule tolerances.
+
+    A proxy clears a box when its segment stays `radius - tolerance` away from it (exact
+    segment-box distance; a square-edged slab test first discards the proxies that are far)."""
 
     a: np.ndarray
     b: np.ndarray
-    inflate: np.ndarray      # radius - tolerance, (M, 1): the contact links sink in a little
-    strict: np.ndarray       # radius - `tolerance` for every proxy: what new volume must clear
+    clearance: np.ndarray    # (M,) radius - tolerance: the contact links sink in a little
+    sink: np.ndarray         # (M,) further depth by which a proxy may rest sunk in the box's top
+    strict: np.ndarray       # (M,) radius - `growth_tolerance` for every proxy: what new volume must clear
+    strict_sink: np.ndarray  # (M,) the same as `sink` for new volume
     obstacles: tuple = ()    # other primitives as (centre, rotation, half size) in the box frame
 
-    def clear(self, lo: np.ndarray, hi: np.ndarray, strict: bool = False) -> bool:
-        centre, half = (lo + hi) / 2, (hi - lo) / 2
+    def clear(self, lo: np.ndarray, hi: np.ndarray, strict: bool = False, margin=None) -> bool:
+        """Whether the box [lo, hi] meets neither another primitive nor the robot. `margin` (3,):
+        the box is first shrunk by this much on each axis for the primitives only."""
+        m = np.zeros(3) if margin is None else np.asarray(margin)
+        centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2 - m, 1e-6)
         if any(boxes_overlap(centre, np.eye(3), half, c, r, h) for c, r, h in self.obstacles):
             return False
         if len(self.a) == 0:
             return True
-        inflate = self.strict if strict else self.inflate
-        return not segment_intersects_box(self.a, self.b, lo - inflate, hi + inflate).any()
+        clearance = self.strict if strict else self.clearance
+        top = np.broadcast_to(hi, self.a.shape).copy()
+        top[:, 2] = np.maximum(hi[2] - (self.strict_sink if strict else self.sink), lo[2])
+        near = segment_intersects_box(self.a, self.b, lo - clearance[:, None], top + clearance[:, None])
+        if not near.any():
+            return True
+        k = np.flatnonzero(near)
+        return not (segment_box_distance(self.a[k], self.b[k], lo, top[k]) < clearance[k]).any()
 
 
 def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params: ExpandParams,
@@ -75,7 +152,7 @@ def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params:
     b = (volume.seg_b - fit.center) @ fit.rotation
     bound = reach + volume.radius[:, None]
     near = ~((np.minimum(a, b) > bound) | (np.maximum(a, b) < -bound)).any(axis=1)
-    tol = np.full(len(a), params.tolerance)
+    tol = np.minimum(params.tolerance, params.tolerance_share * volume.radius)
     m = fit.members
     for link in np.unique(contacts.link[m]):
         spans = [(f, l) for f, l, k in zip(contacts.first_frame[m], contacts.last_frame[m], contacts.link[m])
@@ -84,8 +161,19 @@ def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params:
         for f, l in spans:
             frames[max(0, f - params.contact_padding):l + 1 + params.contact_padding] = True
         tol[(volume.link == link) & frames[volume.frame]] = params.contact_tolerance
-    inflate = (volume.radius - tol)[near, None]
-    return LocalCapsules(a[near], b[near], inflate, (volume.radius[near] - params.tolerance)[:, None])
+    sink, strict_sink = np.zeros(len(a)), np.zeros(len(a))
+    if fit.horizontal:
+        resting = np.isin(volume.link, np.unique(contacts.link[m]))
+        sink[resting] = np.maximum(params.top_sink - tol[resting], 0.0)
+        strict_sink[resting] = max(params.growth_sink - params.growth_tolerance, 0.0)
+        for link in np.unique(contacts.link[m]):
+            impact = np.zeros(volume.frame.max() + 1, bool)
+            for f in contacts.first_frame[m][contacts.link[m] == link]:
+                impact[max(0, f - params.contact_padding):f + 1 + params.contact_padding] = True
+            landing = (volume.link == link) & impact[volume.frame]
+            strict_sink[landing] = max(params.top_sink - params.growth_tolerance, 0.0)
+    return LocalCapsules(a[near], b[near], (volume.radius - tol)[near], sink[near],
+                         (volume.radius - params.growth_tolerance)[near], strict_sink[near])
 
 
 def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
@@ -101,8 +189,9 @@ def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
 def supported_share(fit: BoxFit, contacts: Contacts, lo: np.ndarray, hi: np.ndarray,
                     face_band: float) -> float:
     """Share of the contacts touching the box's face (within `face_band` of it) whose plan position
-    lies on the (possibly shrunk) face."""
-    local = (contacts.position[fit.members] - fit.center) @ fit.rotation
+    lies on the (possibly shrunk) face; a horizontal box reads the contacts' rest points."""
+    points = contacts.rest if fit.horizontal else contacts.position
+    local = (points[fit.members] - fit.center) @ fit.rotation
     local = local[np.abs(local[:, 2] - fit.half_size[2]) <= face_band]
     inside = np.all((local[:, :2] >= lo[:2] - 1e-9) & (local[:, :2] <= hi[:2] + 1e-9), axis=1)
     return float(inside.mean()) if len(inside) else 0.0
@@ -123,6 +212,60 @@ def shrink_to_clear(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params:
             g = _search(shrunk_clear, 0.0, params.max_shrink, params.iterations)
             (hi if side > 0 else lo)[axis] -= side * (params.max_shrink - g)
     return lo, hi
+
+
+def prune_to_clear(fit: BoxFit, caps: LocalCapsules, contacts: Contacts, lo: np.ndarray,
+                   hi: np.ndarray, params: ExpandParams):
+    """The box's plan extent reduced to the contacts whose own patch (`patch_half` around the
+    contact, `min_thickness` deep below the contact face) the robot leaves clear by
+    `growth_tolerance` (as new volume must) at every frame: a contact on a spot the robot passes
+    through at another time (a swing shin pausing over a tread's nose, a thigh that rests level
+    with a seat past its front edge and sinks there as the body lands) was not on this support and
+    must not stretch it there. Every contact over the box counts, at any height (the fit lets
+    parts carried just above the top delimit it too). Unchanged when fewer than `min_supported` of
+    them are clear: then the contacts all sink in (retargeting error) and the contact tolerances
+    decide."""
+    points = contacts.rest if fit.horizontal else contacts.position
+    local = (points[fit.members] - fit.center) @ fit.rotation
+    inside = np.all((local[:, :2] >= lo[:2] - 1e-9) & (local[:, :2] <= hi[:2] + 1e-9), axis=1)
+    local = local[inside]
+    if len(local) == 0:
+        return lo, hi
+    depth = min(params.min_thickness, hi[2] - lo[2])
+    half = params.patch_half
+    ok = np.array([caps.clear(np.array([p[0] - half, p[1] - half, hi[2] - depth]),
+                              np.array([p[0] + half, p[1] + half, hi[2]]), strict=True) for p in local])
+    if ok.all() or ok.mean() < params.min_supported:
+        return lo, hi
+    lo, hi = lo.copy(), hi.copy()
+    lo[:2] = np.maximum(lo[:2], local[ok, :2].min(axis=0) - half)
+    hi[:2] = np.minimum(hi[:2], local[ok, :2].max(axis=0) + half)
+    return lo, hi
+
+
+def resting_drop(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params: ExpandParams) -> float:
+    """How far (m, at most `top_drop`) a horizontal box's top comes down so that no proxy resting
+    level on its footprint lies deeper than `growth_tolerance` in it: the settle stage would lower
+    it anyway, and only a top at the resting surface lets the box grow under the parts resting on
+    it (a seated thigh touches the seat while the hip capsules, which made the contacts, hover
+    7 mm above it). A proxy rests level when its lowest surface over the footprint varies by at
+    most `level_span` (m): one that slopes down across the footprint (a thigh past a seat's front
+    edge) or passes deeper is left to the clearance tests."""
+    if len(caps.a) == 0:
+        return 0.0
+    length = float(np.linalg.norm(caps.b - caps.a, axis=1).max())
+    t = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / params.drop_step)) + 1))
+    points = caps.a[:, None] + t[None, :, None] * (caps.b - caps.a)[:, None]      # (M, n, 3)
+    bottom = points[..., 2] - (caps.strict + params.growth_tolerance)[:, None]     # radius
+    over = np.all((points[..., :2] >= lo[:2]) & (points[..., :2] <= hi[:2]), axis=-1)
+    rows = over.any(axis=1)
+    if not rows.any():
+        return 0.0
+    low = np.where(over, bottom, np.inf)[rows].min(axis=1)
+    high = np.where(over, bottom, -np.inf)[rows].max(axis=1)
+    need = hi[2] - low - params.growth_tolerance
+    level = (high - low <= params.level_span) & (need > 0.0) & (need <= params.top_drop)
+    return float(need[level].max()) if level.any() else 0.0
 
 
 def local_obstacles(fit: BoxFit, others: list[BoxFit]) -> tuple:
@@ -154,6 +297,9 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
                                   for k in np.unique(contacts.link[fit.members]))
     if thin:
         lo[2] = hi[2] - min(params.min_thickness, 2 * half[2])
+    lo, hi = prune_to_clear(fit, caps, contacts, lo, hi, params)
+    if fit.horizontal:
+        hi[2] -= resting_drop(caps, lo, hi, params)
     if not caps.clear(lo, hi):
         lo, hi = shrink_to_clear(caps, lo, hi, params)
         if supported_share(fit, contacts, lo, hi, params.face_band) < params.min_supported:
@@ -174,13 +320,16 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
                     l[axis], h[axis] = hi[axis], hi[axis] + g
                 else:
                     l[axis], h[axis] = lo[axis] - g, lo[axis]
-                return g <= 0 or caps.clear(l, h, strict=True)
+                margin = np.full(3, params.obstacle_margin)
+                margin[axis] = 0.0
+                return g <= 0 or caps.clear(l, h, strict=True, margin=margin)
             g = _search(grown_clear, 0.0, params.max_growth, params.iterations)
             (hi if side > 0 else lo)[axis] += side * g
     if thin:
         # a table top first spreads as a slab, then reaches down as far as nothing passes beneath
+        deepest = max(hi[2] - lo[2], min(2 * half[2], params.thin_max_depth))
         lo[2] = hi[2] - _search(lambda d: _lower_bottom_clear(caps, lo, hi, d),
-                                hi[2] - lo[2], 2 * half[2], params.iterations)
+                                hi[2] - lo[2], deepest, params.iterations)
     centre_local = (lo + hi) / 2
     return replace(fit, center=fit.center + fit.rotation @ centre_local, half_size=(hi - lo) / 2)
 

@@ -1,8 +1,10 @@
 """Stage 7, fit: a box per cluster, split recursively where the box would hold large empty regions.
 
 Upward-facing clusters (treads, seats, platforms) get gravity-aligned boxes whose yaw comes from
-the minimum-area rectangle of the points in plan, whose top is the contact height and whose
-bottom is the floor. Other clusters (backrests, walls) get slabs in the frame of their
+the minimum-area rectangle in plan of the contacts that touch the top, whose top is the contact
+height and whose bottom is the floor. The top and which contacts touch it are read from the
+contacts' rest points (where each contact's proxy rests on a horizontal support), not from the
+samples themselves: a seated hip capsule's side samples stop as well as its lowest ones. Other clusters (backrests, walls) get slabs in the frame of their
 tangent-plane PCA, `slab_thickness` deep behind the contact surface.
 """
 
@@ -19,23 +21,35 @@ from terrainforge.geometry import min_area_rectangle
 @dataclass(frozen=True)
 class FitParams:
     """up_cos: clusters whose mean support normal has z above this are horizontal supports.
-    level_band: a horizontal support's top is the median of its contacts within this height (m) of
-        its lowest level; parts resting on the surface touch it, parts above it only move with them
-        (seated, the G1's hips rest on the seat and its pelvis sphere hangs 4 cm above). Only contacts
-        whose normal is within acos(level_cos) of vertical count: on a capsule, tilted samples sit
-        above the line that touches.
+    level_band: a horizontal support's top is the median rest height of its contacts within this
+        height (m) of their lowest level; parts resting on the surface touch it, parts above it only
+        move with them (seated, the G1's hips rest on the seat and its pelvis sphere hangs 4 cm above;
+        a tilted hip capsule rests on its low end). The level starts at the `level_percentile`-th
+        percentile of the rest heights (a few stray low points do not lower it; a tilted shin that
+        touches a platform near one end has only a few samples that low).
+    touch_band / hover_band: only contacts whose rest point lies at most touch_band (m) below the
+        top and hover_band (m) above it delimit the box in plan: those that rest on it, and parts
+        carried just above it (a seated pelvis over the back of a seat). A swing shin's side below
+        a tread's nose, or an arm held high over a table, say nothing about where the support ends
+        (contacts whose own patch the robot enters are cut away in expansion). Fewer than 3: all.
     padding: margin (m) added around the points in the tangent plane (a contact patch is not a point).
     A cluster is split in two where one cut along a principal axis leaves two rectangles whose area
     is at most `split_ratio` of the whole and at least `min_empty_area` (m^2) smaller (two feet side
     by side on one tread leave too little empty space to be split).
     max_depth: deepest recursion; slab_thickness: depth (m) of non-horizontal boxes;
     min_points: smallest part a split may leave.
+    merge_gap / merge_fill: grown horizontal boxes at one height (2 cm) whose footprints come within
+        merge_gap (m) of each other and together fill at least merge_fill of their union's
+        minimum-area rectangle are merged into one (a split that growth has filled back in); boxes
+        whose footprints overlap always are.
     seat_links: links that sit; a horizontal support touched only by seat links must be touched
         by both sides' hips or thighs (else a raised leg pausing, or a post under the pelvis)."""
 
     up_cos: float = 0.8
-    level_band: float = 0.015
-    level_cos: float = 0.95
+    level_band: float = 0.006
+    level_percentile: float = 5.0
+    touch_band: float = 0.01
+    hover_band: float = 0.05
     padding: float = 0.02
     split_ratio: float = 0.7
     min_empty_area: float = 0.04
@@ -43,6 +57,8 @@ class FitParams:
     slab_thickness: float = 0.1
     seat_links: tuple = ("pelvis", "hip", "thigh")
     min_points: int = 6
+    merge_gap: float = 0.02
+    merge_fill: float = 0.85
 
 
 @dataclass(frozen=True)
@@ -72,10 +88,27 @@ def tangent_frame(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
     return np.stack([x, np.cross(normal, x), normal], axis=1)
 
 
-def lowest_level(z: np.ndarray, band: float) -> float:
-    """Median height of the lowest populated level: the contacts within `band` above the 10th
-    percentile (robust to a few stray low points)."""
-    floor = float(np.percentile(z, 10))
+def plan_angle(xy: np.ndarray) -> float:
+    """Yaw of the minimum-area rectangle around plan points; for (nearly) collinear points, where
+    the convex hull is degenerate, the direction of their line."""
+    centred = xy - xy.mean(axis=0)
+    if len(xy) >= 3:
+        sv = np.linalg.svd(centred, compute_uv=False)
+        if sv[1] > 1e-6 * max(sv[0], 1e-12):
+            try:
+                return float(min_area_rectangle(xy)[2])
+            except Exception:     # qhull: a hull too thin to build
+                pass
+    if len(xy) < 2 or np.linalg.norm(centred) < 1e-12:
+        return 0.0
+    direction = np.linalg.svd(centred, full_matrices=False)[2][0]
+    return float(np.arctan2(direction[1], direction[0]))
+
+
+def lowest_level(z: np.ndarray, band: float, percentile: float = 10.0) -> float:
+    """Median height of the lowest populated level: the contacts within `band` above the
+    `percentile`-th percentile (robust to a few stray low points)."""
+    floor = float(np.percentile(z, percentile))
     return float(np.median(z[z <= floor + band]))
 
 
@@ -97,24 +130,29 @@ def best_cut(uv: np.ndarray, min_points: int) -> tuple[int, float, float]:
 
 def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
                 params: FitParams = FitParams(), depth: int = 0) -> list[BoxFit]:
-    points = contacts.position[members]
     support = -contacts.normal[members].mean(axis=0)
     support /= np.linalg.norm(support)
     horizontal = support[2] > params.up_cos
     if horizontal:
-        flat = -contacts.normal[members, 2] > params.level_cos
-        top = lowest_level(points[flat, 2] if flat.sum() >= 3 else points[:, 2], params.level_band)
-        _, _, angle = min_area_rectangle(points[:, :2])
+        points = contacts.rest[members]
+        top = lowest_level(points[:, 2], params.level_band, params.level_percentile)
+        touching = (points[:, 2] >= top - params.touch_band) & (points[:, 2] <= top + params.hover_band)
+        if touching.sum() < 3:
+            touching = np.ones(len(members), bool)
+        angle = plan_angle(points[touching, :2])
         angle = (angle + np.pi / 2) % np.pi - np.pi / 2   # a box's yaw is defined modulo pi
         c, s = np.cos(angle), np.sin(angle)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     else:
+        points = contacts.position[members]
+        touching = np.ones(len(members), bool)
         rotation = tangent_frame(points, support)
-    origin = points.mean(axis=0)
+    origin = points[touching].mean(axis=0)
     local = (points - origin) @ rotation
-    lo, hi = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
+    lo, hi = local[touching, :2].min(axis=0), local[touching, :2].max(axis=0)
     if depth < params.max_depth and len(members) >= 2 * params.min_points:
-        whole = float(np.prod(hi - lo))
+        span_lo, span_hi = local[:, :2].min(axis=0), local[:, :2].max(axis=0)
+        whole = float(np.prod(span_hi - span_lo))
         axis, cut, parts = best_cut(local[:, :2], params.min_points)
         if parts <= params.split_ratio * whole and whole - parts >= params.min_empty_area:
             side = local[:, axis] <= cut
@@ -140,8 +178,13 @@ def one_sided_seat(fit: BoxFit, contacts: Contacts, params: FitParams) -> bool:
     """A horizontal support touched only by the pelvis or by one hip or thigh: a raised leg that
     paused, or a post under the crotch of a kneeling or landing body, not a seat (sitting puts
     both hips down: on the G1's proxies they hang below the pelvis sphere once the hips flex)."""
-    names = {contacts.link_names[k] for k in contacts.link[fit.members]}
-    if not fit.horizontal or not all(n.endswith(params.seat_links) for n in names):
+    return fit.horizontal and one_sided(contacts, fit.members, params)
+
+
+def one_sided(contacts: Contacts, members: np.ndarray, params: FitParams) -> bool:
+    """Whether the contacts are all made by seat links of at most one side."""
+    names = {contacts.link_names[k] for k in contacts.link[members]}
+    if not all(n.endswith(params.seat_links) for n in names):
         return False
     sides = {n.split("_")[0] for n in names if n.startswith(("left_", "right_"))}
     return len(sides) < 2
@@ -149,15 +192,24 @@ def one_sided_seat(fit: BoxFit, contacts: Contacts, params: FitParams) -> bool:
 
 def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,
               params: FitParams = FitParams()) -> list[BoxFit]:
+    """Boxes of every cluster. The one-sided test reads the whole cluster: a seat under both hips
+    may be split between them, and each part is then touched by one side only."""
     boxes: list[BoxFit] = []
     for label in range(labels.max() + 1 if len(labels) else 0):
         members = np.flatnonzero(labels == label)
+        horizontal = -contacts.normal[members, 2].mean() > params.up_cos * np.linalg.norm(
+            contacts.normal[members].mean(axis=0))
+        if horizontal and one_sided(contacts, members, params):
+            continue
         boxes.extend(fit_cluster(contacts, members, floor_z, params))
-    return [b for b in boxes if not one_sided_seat(b, contacts, params)]
+    return boxes
 
 
-def footprints_overlap(a: BoxFit, b: BoxFit, height_tolerance: float) -> bool:
-    """Two horizontal boxes at one height whose plan footprints overlap (shapely polygons)."""
+def footprints_overlap(a: BoxFit, b: BoxFit, height_tolerance: float, gap: float = 0.0,
+                       fill: float = 1.0) -> bool:
+    """Two horizontal boxes at one height whose plan footprints overlap (shapely polygons), or lie
+    within `gap` of each other and together fill at least `fill` of their union's minimum-area
+    rectangle (the two halves of a seat split between the hips, grown until they met)."""
     from shapely.geometry import Polygon
     if not (a.horizontal and b.horizontal):
         return False
@@ -166,13 +218,20 @@ def footprints_overlap(a: BoxFit, b: BoxFit, height_tolerance: float) -> bool:
     def footprint(f):
         signs = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float)
         return Polygon(f.center[:2] + (signs * f.half_size[:2]) @ f.rotation[:2, :2].T)
-    return footprint(a).intersection(footprint(b)).area > 0.0
+    fa, fb = footprint(a), footprint(b)
+    if fa.intersection(fb).area > 0.0:
+        return True
+    if gap <= 0.0 or fa.distance(fb) > gap:
+        return False
+    union = fa.union(fb)
+    return union.area >= fill * union.minimum_rotated_rectangle.area
 
 
 def merge_overlapping(fits: list[BoxFit], contacts: Contacts, floor_z: float,
                       params: FitParams = FitParams(), height_tolerance: float = 0.02):
     """Refit as one box every group of horizontal boxes at one height whose grown footprints
-    overlap (two feet's patches on one platform); returns (boxes, which of them are new)."""
+    overlap (two feet's patches on one platform), or meet and together nearly fill one rectangle
+    (`merge_gap`, `merge_fill`); returns (boxes, which of them are new)."""
     fits = list(fits)
     merged = [False] * len(fits)
     changed = True
@@ -180,7 +239,8 @@ def merge_overlapping(fits: list[BoxFit], contacts: Contacts, floor_z: float,
         changed = False
         for i in range(len(fits)):
             for j in range(i + 1, len(fits)):
-                if footprints_overlap(fits[i], fits[j], height_tolerance):
+                if footprints_overlap(fits[i], fits[j], height_tolerance, params.merge_gap,
+                                      params.merge_fill):
                     members = np.concatenate([fits[i].members, fits[j].members])
                     union = fit_cluster(contacts, members, floor_z, params, depth=params.max_depth)[0]
                     fits = [f for k, f in enumerate(fits) if k not in (i, j)] + [union]

@@ -35,7 +35,10 @@ class PenetrationParams:
     thin_links / thin_depth: contacts of these links (hands on a table top, a forearm on a ledge)
         imply only a thin solid: they are probed no deeper than thin_depth (m) and get no column,
         since the robot may stand with its legs right under the table.
-    span_padding: seconds around a contact during which the robot is not tested against its point."""
+    span_padding: seconds around a contact during which the robot is not tested against its point.
+    landing_window / landing_margin: in the landing_window seconds before a contact starts, the
+        contact's own link may lie up to landing_margin (m) beyond its point: a body that lands on a
+        seat sinks into it at the impact and rebounds before it comes to rest."""
 
     margin: float = 0.01
     probe_depths: tuple = (0.02, 0.05, 0.1, 0.15)
@@ -46,6 +49,8 @@ class PenetrationParams:
     thin_links: tuple = ("hand", "forearm")
     thin_depth: float = 0.04
     span_padding: float = 0.1
+    landing_window: float = 0.5
+    landing_margin: float = 0.03
 
 
 @dataclass(frozen=True)
@@ -84,13 +89,22 @@ class RobotVolume:
                                        self.seg_b[capsule_index], self.radius[capsule_index])
 
 
-def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, padding: int) -> np.ndarray:
-    """Whether each contact point is inside the robot at some frame, outside its own contact."""
+def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, padding: int,
+                       landing: int = 0, landing_margin: float | None = None) -> np.ndarray:
+    """Whether each contact point is inside the robot at some frame outside its own contact. In
+    the `landing` frames before the contact, the contact's own link may lie up to `landing_margin`
+    beyond the point: a body landing on a support sinks into it at the impact and rebounds."""
     pi, ci = volume.pairs(contacts.position)
     depth = volume.signed_distance(pi, ci, contacts.position)
     during = (volume.frame[ci] >= contacts.first_frame[pi] - padding) & \
              (volume.frame[ci] <= contacts.last_frame[pi] + padding)
-    bad = (depth < -margin) & ~during
+    limit = np.full(len(pi), margin)
+    if landing > 0 and landing_margin is not None:
+        own = volume.link[ci] == contacts.link[pi]
+        before = (volume.frame[ci] >= contacts.first_frame[pi] - landing) & \
+                 (volume.frame[ci] < contacts.first_frame[pi])
+        limit[own & before] = max(margin, landing_margin)
+    bad = (depth < -limit) & ~during
     return np.bincount(pi[bad], minlength=len(contacts)) > 0
 
 
@@ -129,6 +143,7 @@ def filter_penetrating(contacts: Contacts, replay: Replay, floor_z: float,
         return contacts
     volume = RobotVolume.from_replay(replay, contacts.link_names)
     padding = int(round(params.span_padding * replay.fps))
-    bad = point_inside_robot(volume, contacts, params.margin, padding)
+    bad = point_inside_robot(volume, contacts, params.margin, padding,
+                             int(round(params.landing_window * replay.fps)), params.landing_margin)
     bad |= probe_inside_robot(volume, contacts, floor_z, params)
     return contacts.subset(~bad)
