@@ -216,6 +216,34 @@ def test_penetration_of_several_surfaces_at_once_equals_each_alone():
     assert together[0].min() > 0.01 and together[1].max() == 0.0 and 0 < together[3].max() < 0.01
 
 
+def test_bench_scores_the_depth_of_a_known_overlap():
+    """The bench's own path (`evaluate._penetrations` on `BoxSurface`s, as `evaluate_scene` calls
+    it): a robot standing 1.5 cm inside a plate scores that depth on every frame, a clear one zero.
+    MuJoCo 4.1 silently scored 0 here when filters were edited on the compiled model."""
+    from terrainforge.bench.evaluate import _penetrations
+    motion, plate = standing(0.015)
+    _, clear = standing(-0.01)
+    pens = _penetrations(motion.qpos, {"sunk": surface(plate), "clear": surface(clear)}, None, 1)
+    assert pens["sunk"] == {"pen_rate": 1.0, "pen_max": pytest.approx(0.015, abs=0.002)}
+    assert pens["clear"] == {"pen_rate": 0.0, "pen_max": pytest.approx(0.0, abs=1e-6)}
+
+
+def test_terrain_model_collision_masks_are_consistent_after_compiling():
+    """Per-body masks are the OR of the body's geoms (what MuJoCo 4.1's broadphase reads): the
+    filters must be set before compiling, not edited on the compiled model."""
+    from terrainforge.bench.collide import terrain_model
+    _, plate = standing(0.015)
+    model, surface_of = terrain_model([[plate], [plate]])
+    for b in range(1, model.nbody):
+        geoms = np.flatnonzero(model.geom_bodyid == b)
+        assert model.body_contype[b] == np.bitwise_or.reduce(model.geom_contype[geoms], initial=0)
+        assert model.body_conaffinity[b] == np.bitwise_or.reduce(model.geom_conaffinity[geoms], initial=0)
+    robot = surface_of < 0
+    assert set(model.geom_contype[robot]) <= {0, 2 | 4} and not model.geom_conaffinity[robot].any()
+    assert list(model.geom_conaffinity[~robot]) == [2, 4] and not model.geom_contype[~robot].any()
+    assert not model.geom_margin.any() and not model.geom_gap.any()
+
+
 def test_collision_spec_keeps_every_pose_and_collision_geom(g1_model):
     import mujoco
     from terrainforge.synth.check import collision_spec

@@ -26,22 +26,24 @@ def terrain_model(surfaces: Sequence[Sequence[BoxSpec]], robot: str | None = Non
     if len(surfaces) > 30:
         raise ValueError("at most 30 surfaces per model (one collision bit each)")
     spec = collision_spec(str(resolve_robot_path(robot)))
+    # Filters, margins and gaps are set on the spec, never on the compiled model: the compiler
+    # derives per-body masks (body_contype / body_conaffinity) from the geoms, and MuJoCo 4.1's
+    # broadphase tests those against each world geom, so edits after compiling would be stale.
+    all_bits = sum(2 << s for s in range(len(surfaces)))
+    for geom in spec.geoms:
+        collides = geom.contype != 0 or geom.conaffinity != 0
+        geom.contype, geom.conaffinity = (all_bits if collides else 0), 0
+        geom.margin, geom.gap = 0.0, 0.0
     for s, boxes in enumerate(surfaces):
         for i, b in enumerate(boxes):
             spec.worldbody.add_geom(name=f"terrain_{s}_{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                     size=[max(float(v), 1e-4) for v in b.half_size],
-                                    pos=[float(v) for v in b.center], quat=[float(v) for v in b.quat])
+                                    pos=[float(v) for v in b.center], quat=[float(v) for v in b.quat],
+                                    contype=0, conaffinity=2 << s, margin=0.0, gap=0.0)
     model = spec.compile()
     surface = np.full(model.ngeom, -1)
     for s, boxes in enumerate(surfaces):
         surface[[model.geom(f"terrain_{s}_{i}").id for i in range(len(boxes))]] = s
-    robot_geoms = np.flatnonzero(((model.geom_contype | model.geom_conaffinity) != 0) & (surface < 0))
-    model.geom_contype[:] = 0
-    model.geom_conaffinity[:] = 0
-    model.geom_contype[robot_geoms] = sum(2 << s for s in range(len(surfaces)))
-    model.geom_conaffinity[surface >= 0] = 2 << surface[surface >= 0]
-    model.geom_margin[:] = 0.0
-    model.geom_gap[:] = 0.0
     return model, surface
 
 
