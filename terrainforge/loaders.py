@@ -3,51 +3,62 @@
 `load_motion(path)` detects the format from the extension and the content, reads the file,
 validates the raw motion (`validate_motion`), normalises the root quaternion (unit length,
 sign-continuous) and resamples to `TARGET_FPS`. Every failure is a one-line `MotionError`:
-"<path>: <what is wrong> (<what was expected>)". See docs/formats.md.
+"<path>: <what is wrong> (<what was expected>)". See docs/formats.md. The CSV readers live here,
+the npz readers in `loaders_npz`, the pickle readers in `loaders_pkl`.
 
 Quaternions are w x y z inside the package; x y z w exists only in the file formats that use it
-(Unitree CSV, GMR pkl).
+(Unitree CSV, GMR and motion-library pkl).
 """
 
 from __future__ import annotations
 
-import io
 import json
 import pickle
-import zipfile
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
+from . import loaders_npz, loaders_pkl
+from .loaders_npz import HOLOSOMA, OMNIRETARGET, qpos_layout
 from .motion import (
     G1_JOINT_NAMES,
-    NUM_JOINTS,
     QPOS_DIM,
     TARGET_FPS,
     Motion,
-    MotionError,
     _err,
     clean_qpos,
     resample,
+    resample_pose,
     validate_motion,
 )
+from .rawclip import RawClip, check_fps as _check_fps, first_line as _first_line
+from .rawclip import quat_xyzw_to_wxyz as _quat_xyzw_to_wxyz
 
 __all__ = [
     "SUPPORTED_FORMATS",
     "DEFAULT_CSV_FPS",
     "BONES_SEED_FPS",
+    "clip_names",
     "detect_format",
     "load_motion",
+    "qpos_layout",
+    "read_clip",
     "read_raw",
     "write_unitree_csv",
     "write_qpos_npz",
+    "write_omniretarget_npz",
+    "write_holosoma_npz",
     "write_gmr_pkl",
+    "write_motion_lib_pkl",
 ]
 
 SUPPORTED_FORMATS: tuple[str, ...] = (
-    "unitree_csv", "bones_seed_csv", "qpos_npz", "beyondmimic_npz", "gmr_pkl",
+    "unitree_csv", "bones_seed_csv", "qpos_npz", "omniretarget_npz", "holosoma_npz",
+    "beyondmimic_npz", "gmr_pkl", "motion_lib_pkl",
 )
+"""`qpos_npz` reads a qpos npz in whichever column order its content shows; `omniretarget_npz`
+and `holosoma_npz` force one (see `loaders_npz`)."""
 DEFAULT_CSV_FPS = 30.0
 """Frame rate of a headerless Unitree CSV without `fps=` or a sidecar JSON (LAFAN1 rate)."""
 BONES_SEED_FPS = 120.0
@@ -65,21 +76,6 @@ BONES_ROOT_ROT = ("root_rotateX", "root_rotateY", "root_rotateZ")
 # small helpers
 # ------------------------------------------------------------------------------------------
 
-def _first_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
-
-
-def _check_fps(path: Path, fps: Any, where: str) -> float:
-    try:
-        value = float(np.asarray(fps, dtype=np.float64).reshape(-1)[0])
-    except (TypeError, ValueError, IndexError):
-        raise _err(path, f"fps {fps!r} from {where} is not a number", "a positive frame rate") from None
-    if not np.isfinite(value) or value <= 0:
-        raise _err(path, f"fps {value} from {where}", "a positive frame rate")
-    return value
-
-
 def _sidecar_fps(path: Path) -> float | None:
     """fps from `<file>.json` (e.g. walk.csv.json) or `<stem>.json` next to the file."""
     for side in (path.with_name(path.name + ".json"), path.with_suffix(".json")):
@@ -95,8 +91,13 @@ def _sidecar_fps(path: Path) -> float | None:
     return None
 
 
-def _quat_xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
-    return q[..., [3, 0, 1, 2]]
+def _with_fps(path: Path, qpos: np.ndarray, fps: float | None, default: float) -> RawClip:
+    """A CSV clip's rate: given, else its sidecar JSON, else the format's default (assumed)."""
+    if fps is None:
+        fps = _sidecar_fps(path)
+    if fps is None:
+        return RawClip(qpos, default, fps_assumed=True)
+    return RawClip(qpos, fps)
 
 
 def _is_number(token: str) -> bool:
@@ -160,7 +161,7 @@ def _looks_like_header(fields: list[str]) -> bool:
     return any(not _is_number(f) for f in fields)
 
 
-def _load_unitree_csv(path: Path, fps: float | None) -> tuple[np.ndarray, float]:
+def _load_unitree_csv(path: Path, fps: float | None) -> RawClip:
     rows = _split_rows(path, _read_text(path))
     lineno, first = rows[0]
     if _looks_like_header(first):
@@ -169,11 +170,7 @@ def _load_unitree_csv(path: Path, fps: float | None) -> tuple[np.ndarray, float]
     data = _parse_numeric(path, rows, QPOS_DIM, _UNITREE_LAYOUT)
     qpos = data.copy()
     qpos[:, 3:7] = _quat_xyzw_to_wxyz(data[:, 3:7])
-    if fps is None:
-        fps = _sidecar_fps(path)
-    if fps is None:
-        fps = DEFAULT_CSV_FPS
-    return qpos, fps
+    return _with_fps(path, qpos, fps, DEFAULT_CSV_FPS)
 
 
 _BONES_LAYOUT = ("header Frame, root_translateX/Y/Z (cm), root_rotateX/Y/Z (extrinsic XYZ Euler, deg), "
@@ -198,7 +195,7 @@ def is_bones_seed_header(fields: list[str]) -> bool:
     return all(c in names for c in BONES_ROOT_POS + BONES_ROOT_ROT)
 
 
-def _load_bones_seed_csv(path: Path, fps: float | None) -> tuple[np.ndarray, float]:
+def _load_bones_seed_csv(path: Path, fps: float | None) -> RawClip:
     from scipy.spatial.transform import Rotation
 
     rows = _split_rows(path, _read_text(path))
@@ -236,197 +233,25 @@ def _load_bones_seed_csv(path: Path, fps: float | None) -> tuple[np.ndarray, flo
     qpos[:, 0:3] = pos_cm / 100.0
     qpos[:, 3:7] = _quat_xyzw_to_wxyz(Rotation.from_euler("xyz", eul_deg, degrees=True).as_quat())
     qpos[:, 7:] = np.deg2rad(joints_deg)
-    if fps is None:
-        fps = _sidecar_fps(path)
-    if fps is None:
-        fps = BONES_SEED_FPS
-    return qpos, fps
+    return _with_fps(path, qpos, fps, BONES_SEED_FPS)
 
 
 # ------------------------------------------------------------------------------------------
-# NPZ
+# Detection and the public entry points
 # ------------------------------------------------------------------------------------------
 
-def _open_npz(path: Path) -> dict[str, np.ndarray]:
-    try:
-        with np.load(path, allow_pickle=False) as archive:
-            out = {}
-            for key in archive.files:
-                try:
-                    out[key] = archive[key]
-                except ValueError:
-                    raise _err(path, f"npz key {key!r} holds pickled Python objects",
-                               "plain numeric or string arrays (pickles in npz are not loaded)") from None
-            return out
-    except MotionError:
-        raise
-    except (zipfile.BadZipFile, EOFError) as exc:
-        raise _err(path, f"not a readable npz archive: {_first_line(exc)}", "a NumPy .npz file") from None
-    except (OSError, ValueError) as exc:
-        raise _err(path, f"cannot read npz: {_first_line(exc)}", "a NumPy .npz file") from None
-
-
-def _npz_fps(path: Path, d: dict[str, np.ndarray], fps: float | None, keys_hint: str) -> float:
-    if fps is not None:
-        return fps
-    if "fps" not in d:
-        raise _err(path, "npz has no 'fps' key and no fps= was given", f"keys {keys_hint}")
-    return _check_fps(path, d["fps"], "key 'fps'")
-
-
-def _load_qpos_npz(path: Path, fps: float | None) -> tuple[np.ndarray, float]:
-    d = _open_npz(path)
-    hint = "'qpos' or 'joint_pos' (T, 36) [root xyz, quat w x y z, 29 joints], 'fps'"
-    if "qpos" in d:
-        key = "qpos"
-    elif "joint_pos" in d:
-        key = "joint_pos"
-    else:
-        raise _err(path, f"npz lacks 'qpos'/'joint_pos'; has {', '.join(sorted(d)) or 'no keys'}", hint)
-    arr = d[key]
-    if arr.ndim != 2 or arr.shape[1] != QPOS_DIM or not np.issubdtype(arr.dtype, np.number):
-        raise _err(path, f"key {key!r} has shape {arr.shape} dtype {arr.dtype}", hint)
-    return arr.astype(np.float64), _npz_fps(path, d, fps, hint)
-
-
-def _load_beyondmimic_npz(path: Path, fps: float | None) -> tuple[np.ndarray, float]:
-    d = _open_npz(path)
-    hint = "'fps', 'joint_pos' (T, 29), 'body_pos_w' (T, B, 3), 'body_quat_w' (T, B, 4) w x y z"
-    missing = [k for k in ("joint_pos", "body_pos_w", "body_quat_w") if k not in d]
-    if missing:
-        raise _err(path, f"npz lacks {', '.join(repr(k) for k in missing)}", hint)
-    jp, bp, bq = d["joint_pos"], d["body_pos_w"], d["body_quat_w"]
-    if jp.ndim != 2 or jp.shape[1] != NUM_JOINTS:
-        raise _err(path, f"'joint_pos' has shape {jp.shape}", hint)
-    n = jp.shape[0]
-    if bp.ndim != 3 or bp.shape[0] != n or bp.shape[2] != 3 or bp.shape[1] < 1:
-        raise _err(path, f"'body_pos_w' has shape {bp.shape} for {n} frames", hint)
-    if bq.shape != bp.shape[:2] + (4,):
-        raise _err(path, f"'body_quat_w' has shape {bq.shape}, body_pos_w {bp.shape}", hint)
-    root = 0
-    if "body_names" in d and d["body_names"].dtype.kind in "US":
-        names = [str(x) for x in d["body_names"].reshape(-1)]
-        if "pelvis" in names:
-            root = names.index("pelvis")
-    qpos = np.empty((n, QPOS_DIM), dtype=np.float64)
-    qpos[:, 0:3] = bp[:, root]
-    qpos[:, 3:7] = bq[:, root]
-    qpos[:, 7:] = jp
-    return qpos, _npz_fps(path, d, fps, hint)
-
-
-# ------------------------------------------------------------------------------------------
-# Pickle (restricted)
-# ------------------------------------------------------------------------------------------
-
-_SAFE_GLOBALS: frozenset[tuple[str, str]] = frozenset({
-    ("builtins", n) for n in ("dict", "list", "tuple", "set", "frozenset", "int", "float",
-                              "complex", "bool", "str", "bytes", "bytearray")
-} | {
-    ("collections", "OrderedDict"),
-    ("_codecs", "encode"),  # protocol-2 pickles of numpy buffers (latin-1 bytes)
-} | {
-    (mod, name)
-    for mod in ("numpy.core.multiarray", "numpy._core.multiarray")
-    for name in ("_reconstruct", "scalar")
-} | {
-    (mod, "_frombuffer") for mod in ("numpy.core.numeric", "numpy._core.numeric")
-} | {
-    ("numpy", "ndarray"), ("numpy", "dtype"),
-})
-
-
-class _RefusedGlobal(pickle.UnpicklingError):
-    """A pickle asked for a global outside the allow-list; the message is 'module.name'."""
-
-
-class _RestrictedUnpickler(pickle.Unpickler):
-    """Unpickler that resolves only numpy arrays/scalars and builtin containers."""
-
-    def find_class(self, module: str, name: str) -> Any:
-        if (module, name) in _SAFE_GLOBALS:
-            return super().find_class(module, name)
-        if module == "numpy" and name.endswith("DType") or module == "numpy.dtypes":
-            # numpy >= 1.25 may pickle dtype classes such as numpy.dtypes.Float64DType
-            obj = super().find_class(module, name)
-            if isinstance(obj, type) and issubclass(obj, np.dtype):
-                return obj
-        raise _RefusedGlobal(f"{module}.{name}")
-
-
-def _unpickle(path: Path) -> Any:
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise _err(path, f"cannot read file: {_first_line(exc)}", "a readable file") from None
-    if not data:
-        raise _err(path, "empty file", "a pickle of a dict with fps, root_pos, root_rot, dof_pos")
-    zlib_header = len(data) > 1 and data[0] == 0x78 and ((data[0] << 8) | data[1]) % 31 == 0
-    if zlib_header or data[:3] in (b"\x1f\x8b\x08", b"BZh") or data[:6] == b"\xfd7zXZ\x00":
-        raise _err(path, "compressed pickle: joblib/zlib/gzip",
-                   "a plain uncompressed pickle; joblib (PHC/ASAP) files are not supported")
-    try:
-        return _RestrictedUnpickler(io.BytesIO(data)).load()
-    except _RefusedGlobal as exc:
-        what = str(exc)
-        if what.startswith("joblib."):
-            raise _err(path, f"joblib pickle, needs {what}",
-                       "a plain pickle; joblib (PHC/ASAP) files are not supported") from None
-        raise _err(path, f"unsafe pickle refused: it asks for {what}",
-                   "only numpy arrays/scalars and builtin containers") from None
-    except pickle.UnpicklingError as exc:
-        what = str(exc)
-        raise _err(path, f"not a valid pickle: {what.splitlines()[0] if what else 'UnpicklingError'}",
-                   "a pickle of a dict with fps, root_pos, root_rot, dof_pos") from None
-    except Exception as exc:  # truncated or corrupt streams raise many types
-        raise _err(path, f"not a valid pickle: {_first_line(exc)}",
-                   "a pickle of a dict with fps, root_pos, root_rot, dof_pos") from None
-
-
-def _load_gmr_pkl(path: Path, fps: float | None) -> tuple[np.ndarray, float]:
-    obj = _unpickle(path)
-    hint = "dict with fps, root_pos (T, 3), root_rot (T, 4) x y z w, dof_pos (T, 29)"
-    if not isinstance(obj, dict):
-        raise _err(path, f"pickle holds a {type(obj).__name__}", hint)
-    missing = [k for k in ("root_pos", "root_rot", "dof_pos") if k not in obj]
-    if missing:
-        keys = ", ".join(str(k) for k in list(obj)[:5])
-        raise _err(path, f"pickle lacks {', '.join(missing)}; has {keys or 'no keys'}", hint)
-    try:
-        rp = np.asarray(obj["root_pos"], dtype=np.float64)
-        rr = np.asarray(obj["root_rot"], dtype=np.float64)
-        dp = np.asarray(obj["dof_pos"], dtype=np.float64)
-    except (TypeError, ValueError):
-        raise _err(path, "root_pos/root_rot/dof_pos are not numeric arrays", hint) from None
-    n = rp.shape[0] if rp.ndim == 2 else -1
-    if rp.ndim != 2 or rp.shape[1] != 3:
-        raise _err(path, f"root_pos has shape {rp.shape}", hint)
-    if rr.shape != (n, 4):
-        raise _err(path, f"root_rot has shape {rr.shape} for {n} frames", hint)
-    if dp.shape != (n, NUM_JOINTS):
-        raise _err(path, f"dof_pos has shape {dp.shape} for {n} frames", hint)
-    qpos = np.empty((n, QPOS_DIM), dtype=np.float64)
-    qpos[:, 0:3] = rp
-    qpos[:, 3:7] = _quat_xyzw_to_wxyz(rr)
-    qpos[:, 7:] = dp
-    if fps is None:
-        if "fps" not in obj:
-            raise _err(path, "pickle has no 'fps' and no fps= was given", hint)
-        fps = _check_fps(path, obj["fps"], "key 'fps'")
-    return qpos, fps
-
-
-# ------------------------------------------------------------------------------------------
-# Detection and the public entry point
-# ------------------------------------------------------------------------------------------
-
-_READERS: dict[str, Callable[[Path, float | None], tuple[np.ndarray, float]]] = {
-    "unitree_csv": _load_unitree_csv,
-    "bones_seed_csv": _load_bones_seed_csv,
-    "qpos_npz": _load_qpos_npz,
-    "beyondmimic_npz": _load_beyondmimic_npz,
-    "gmr_pkl": _load_gmr_pkl,
+_Reader = Callable[[Path, "float | None", bool, "str | None"], RawClip]
+_READERS: dict[str, _Reader] = {
+    "unitree_csv": lambda p, fps, fill, clip: _load_unitree_csv(p, fps),
+    "bones_seed_csv": lambda p, fps, fill, clip: _load_bones_seed_csv(p, fps),
+    "qpos_npz": lambda p, fps, fill, clip: loaders_npz.read_qpos_npz(p, fps, None, fill),
+    "omniretarget_npz": lambda p, fps, fill, clip: loaders_npz.read_qpos_npz(p, fps, OMNIRETARGET, fill),
+    "holosoma_npz": lambda p, fps, fill, clip: loaders_npz.read_qpos_npz(p, fps, HOLOSOMA, fill),
+    "beyondmimic_npz": lambda p, fps, fill, clip: loaders_npz.read_beyondmimic_npz(p, fps, fill),
+    "gmr_pkl": lambda p, fps, fill, clip: loaders_pkl.read_gmr_pkl(p, fps, fill),
+    "motion_lib_pkl": lambda p, fps, fill, clip: loaders_pkl.read_motion_lib_pkl(p, fps, fill, clip),
 }
+assert tuple(_READERS) == SUPPORTED_FORMATS
 
 
 def _first_nonblank_line(path: Path) -> str:
@@ -444,7 +269,11 @@ def _first_nonblank_line(path: Path) -> str:
 
 
 def detect_format(path: str | Path) -> str:
-    """The format name of `path`, from its extension and content (MotionError if unknown)."""
+    """The format name of `path`, from its extension and content (MotionError if unknown).
+
+    A qpos npz is named by its column order (`omniretarget_npz` or `holosoma_npz`); an ambiguous
+    one is refused. A pickle is read (safely) to tell one clip (`gmr_pkl`) from a library.
+    """
     p = Path(path)
     ext = p.suffix.lower()
     if ext in _CSV_EXT:
@@ -459,53 +288,73 @@ def detect_format(path: str | Path) -> str:
         raise _err(p, f"CSV header not recognised: {','.join(fields[:4])},...",
                    "no header (Unitree/LAFAN1 CSV) or a BONES-SEED header with root_translateX...")
     if ext in _NPZ_EXT:
-        d = _open_npz(p)
-        jp = d.get("joint_pos")
-        if "qpos" in d or (jp is not None and jp.ndim == 2 and jp.shape[1] == QPOS_DIM):
-            return "qpos_npz"
-        if jp is not None and jp.ndim == 2 and jp.shape[1] == NUM_JOINTS and "body_pos_w" in d:
-            return "beyondmimic_npz"
-        shape = f"joint_pos {jp.shape}" if jp is not None else "no joint_pos"
-        raise _err(p, f"npz layout not recognised: keys {', '.join(sorted(d)) or 'none'}; {shape}",
-                   "'qpos'/'joint_pos' (T, 36), or BeyondMimic 'joint_pos' (T, 29) + 'body_pos_w'")
+        return loaders_npz.detect_npz(p)
     if ext in _PKL_EXT:
-        return "gmr_pkl"
+        return loaders_pkl.pkl_format(p)
     raise _err(p, f"unknown extension {ext or '(none)'!r}",
-               "one of .csv (Unitree or BONES-SEED), .npz (qpos or BeyondMimic), .pkl (GMR/TWIST)")
+               "one of .csv (Unitree or BONES-SEED), .npz (qpos or BeyondMimic), .pkl (GMR/TWIST, motion library)")
 
 
-def read_raw(path: str | Path, format: str | None = None,
-             fps: float | None = None) -> tuple[np.ndarray, float, str]:
-    """Read a file without validation or resampling: (qpos (T, 36) w x y z, fps, format)."""
+def _checked(path: str | Path, format: str | None) -> tuple[Path, str]:
     p = Path(path)
     if not p.exists():
         raise _err(p, "file not found", "an existing motion file")
     if p.is_dir():
         raise _err(p, "is a directory", "a motion file")
+    if p.stat().st_size == 0:
+        raise _err(p, "empty file", f"a {format or 'motion'} file")
     if format is None:
         format = detect_format(p)
     elif format not in _READERS:
         raise _err(p, f"unknown format {format!r}", f"one of {', '.join(SUPPORTED_FORMATS)}")
+    return p, format
+
+
+def clip_names(path: str | Path, format: str | None = None) -> tuple[str, ...]:
+    """Names of the clips a motion library holds, in file order; () for a one-clip file."""
+    p, format = _checked(path, format)
+    return loaders_pkl.pkl_clip_names(p) if format == "motion_lib_pkl" else ()
+
+
+def read_clip(path: str | Path, format: str | None = None, fps: float | None = None,
+              clip: str | None = None, fill_missing_joints: bool = False) -> tuple[RawClip, str]:
+    """Read one clip without validation or resampling: (RawClip, format)."""
+    p, format = _checked(path, format)
     if fps is not None:
         fps = _check_fps(p, fps, "fps=")
-    if p.stat().st_size == 0:
-        raise _err(p, "empty file", f"a {format} file")
-    qpos, src_fps = _READERS[format](p, fps)
-    return qpos, src_fps, format
+    if clip is not None and format != "motion_lib_pkl":
+        raise _err(p, f"clip {clip!r} named in a {format} file", "a motion library (motion_lib_pkl)")
+    return _READERS[format](p, fps, fill_missing_joints, clip), format
 
 
-def load_motion(path: str | Path, format: str | None = None, fps: float | None = None) -> Motion:
+def read_raw(path: str | Path, format: str | None = None,
+             fps: float | None = None) -> tuple[np.ndarray, float, str]:
+    """Read a file without validation or resampling: (qpos (T, 36) w x y z, fps, format)."""
+    raw, format = read_clip(path, format, fps)
+    return raw.qpos, raw.fps, format
+
+
+def load_motion(path: str | Path, format: str | None = None, fps: float | None = None,
+                clip: str | None = None, fill_missing_joints: bool = False) -> Motion:
     """Load any supported motion file as a validated `Motion` at 50 fps.
 
     `format` forces one of `SUPPORTED_FORMATS` (default: detected). `fps` is the source frame
     rate; it overrides any rate stored in the file, and is the only way other than a sidecar
-    `<file>.json` ({"fps": N}) to give a headerless CSV a rate other than 30.
+    `<file>.json` ({"fps": N}) to give a headerless CSV a rate other than 30. `clip` names one
+    clip of a motion library (see `clip_names`). `fill_missing_joints` sets G1 joints a file
+    with `joint_names` lacks to the default pose instead of refusing it. A moving object's pose
+    in the file (OmniRetarget robot-object clips) comes along as `Motion.object_pose`.
     """
-    qpos, src_fps, _ = read_raw(path, format=format, fps=fps)
-    qpos = validate_motion(qpos, source=str(path))
-    qpos = resample(clean_qpos(qpos), src_fps, TARGET_FPS)
+    raw, _ = read_clip(path, format, fps, clip, fill_missing_joints)
+    source = str(path) if clip is None else f"{path}#{clip}"
+    qpos = validate_motion(raw.qpos, source=source)
+    qpos = resample(clean_qpos(qpos), raw.fps, TARGET_FPS)
+    obj = None
+    if raw.object_pose is not None:
+        obj = np.ascontiguousarray(resample_pose(raw.object_pose, raw.fps, TARGET_FPS))
     return Motion(qpos=np.ascontiguousarray(qpos, dtype=np.float64), fps=float(TARGET_FPS),
-                  source=str(path))
+                  source=source, object_pose=obj, source_fps=float(raw.fps),
+                  fps_assumed=raw.fps_assumed, joints_filled=raw.joints_filled)
 
 
 # ------------------------------------------------------------------------------------------
@@ -534,21 +383,63 @@ def write_unitree_csv(path: str | Path, qpos: np.ndarray, fps: float | None = No
     return p
 
 
-def write_qpos_npz(path: str | Path, qpos: np.ndarray, fps: float) -> Path:
-    """Write an OmniRetarget-style npz: `qpos` (T, 36) w x y z, `fps`, `joint_names`."""
-    p = Path(path)
-    q = _check_qpos_for_writing(qpos)
+def _savez(p: Path, **arrays) -> Path:
     with open(p, "wb") as fh:  # a file handle keeps numpy from appending ".npz"
-        np.savez(fh, qpos=q, fps=np.float64(fps), joint_names=np.array(G1_JOINT_NAMES))
+        np.savez(fh, **arrays)
     return p
+
+
+def write_qpos_npz(path: str | Path, qpos: np.ndarray, fps: float) -> Path:
+    """Write `qpos` (T, 36) in this package's (holosoma's) column order under the key `qpos`,
+    with `fps` and `joint_names`: root x y z, quaternion w x y z, 29 joints."""
+    q = _check_qpos_for_writing(qpos)
+    return _savez(Path(path), qpos=q, fps=np.float64(fps), joint_names=np.array(G1_JOINT_NAMES))
+
+
+def write_holosoma_npz(path: str | Path, qpos: np.ndarray, fps: float) -> Path:
+    """Write a holosoma-style npz: `joint_pos` (T, 36) = x y z, qw qx qy qz, joints; `fps`; `joint_names`."""
+    q = _check_qpos_for_writing(qpos)
+    return _savez(Path(path), joint_pos=q, fps=np.int64(fps) if float(fps).is_integer() else np.float64(fps),
+                  joint_names=np.array(G1_JOINT_NAMES))
+
+
+def write_omniretarget_npz(path: str | Path, qpos: np.ndarray, fps: float,
+                           object_pose: np.ndarray | None = None) -> Path:
+    """Write the OmniRetarget data set's layout: `qpos` (T, 36) = qw qx qy qz, x y z, joints, or
+    (T, 43) with `object_pose` ((T, 7) x y z, qw qx qy qz inside) appended as qw qx qy qz, x y z; `fps`."""
+    q = _check_qpos_for_writing(qpos)
+    blocks = [q[:, 3:7], q[:, 0:3], q[:, 7:]]
+    if object_pose is not None:
+        o = np.asarray(object_pose, dtype=np.float64)
+        if o.shape != (q.shape[0], 7):
+            raise ValueError(f"object_pose must be ({q.shape[0]}, 7), got {o.shape}")
+        blocks += [o[:, 3:7], o[:, 0:3]]
+    return _savez(Path(path), qpos=np.concatenate(blocks, axis=1),
+                  fps=np.int64(fps) if float(fps).is_integer() else np.float64(fps))
+
+
+def _clip_dict(q: np.ndarray, fps: float, lib: bool) -> dict:
+    trans, dof = ("root_trans_offset", "dof") if lib else ("root_pos", "dof_pos")
+    return {"fps": float(fps), trans: q[:, 0:3].copy(), "root_rot": q[:, [4, 5, 6, 3]].copy(),
+            dof: q[:, 7:].copy()}
 
 
 def write_gmr_pkl(path: str | Path, qpos: np.ndarray, fps: float) -> Path:
     """Write a GMR-style pickle: {fps, root_pos, root_rot (x y z w), dof_pos}."""
     p = Path(path)
-    q = _check_qpos_for_writing(qpos)
-    payload = {"fps": float(fps), "root_pos": q[:, 0:3].copy(),
-               "root_rot": q[:, [4, 5, 6, 3]].copy(), "dof_pos": q[:, 7:].copy()}
+    payload = _clip_dict(_check_qpos_for_writing(qpos), fps, lib=False)
     with open(p, "wb") as fh:
         pickle.dump(payload, fh, protocol=pickle.HIGHEST_PROTOCOL)
+    return p
+
+
+def write_motion_lib_pkl(path: str | Path, clips: dict[str, tuple[np.ndarray, float]],
+                         compress: int = 0) -> Path:
+    """Write a PHC/ASAP-style motion library with joblib: {name: {root_trans_offset, root_rot
+    (x y z w), dof, fps}} for each (qpos, fps) in `clips`; `compress` is joblib's zlib level."""
+    import joblib  # installed with scikit-learn
+
+    p = Path(path)
+    payload = {name: _clip_dict(_check_qpos_for_writing(q), fps, lib=True) for name, (q, fps) in clips.items()}
+    joblib.dump(payload, p, compress=compress)
     return p

@@ -34,11 +34,22 @@ class MotionError(ValueError):
 
 @dataclass(frozen=True)
 class Motion:
-    """One clip. `qpos` is (T, 36) float64 at `fps` (50 after loading)."""
+    """One clip. `qpos` is (T, 36) float64 at `fps` (50 after loading).
+
+    The optional fields say what the file brought besides the robot, with defaults for clips
+    that bring nothing: `object_pose` (T, 7) = x y z, quaternion w x y z of a moving object the
+    clip interacts with (OmniRetarget's robot-object clips), in the same frames as `qpos`;
+    `source_fps` the file's frame rate and `fps_assumed` whether that rate was a default rather
+    than read; `joints_filled` the G1 joints the file lacked, set to the model's default pose.
+    """
 
     qpos: np.ndarray
     fps: float
     source: str = ""
+    object_pose: np.ndarray | None = None
+    source_fps: float | None = None
+    fps_assumed: bool = False
+    joints_filled: tuple[str, ...] = ()
 
     @property
     def num_frames(self) -> int:
@@ -159,19 +170,19 @@ def clean_qpos(qpos: np.ndarray) -> np.ndarray:
     return q
 
 
-def resample(qpos: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS) -> np.ndarray:
-    """Resample a `(T, 36)` qpos from `src_fps` to `dst_fps`.
+def resample_pose(pose: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS) -> np.ndarray:
+    """Resample rows of [x y z, quaternion w x y z, any further linear columns] (T, 7 + k).
 
-    The output frames sit at t = k / dst_fps for every k with t <= (T - 1) / src_fps (the last
-    source frame's time), so the clip keeps its duration. Root position and joints are
-    interpolated linearly; the root rotation by slerp (short arc). Quaternions come back unit
-    length and sign-continuous.
+    Output frames sit at t = k / dst_fps for every k with t <= (T - 1) / src_fps (the last
+    source frame's time), so the clip keeps its duration. Positions and the further columns are
+    interpolated linearly; the rotation by slerp (short arc). Quaternions come back unit length
+    and sign-continuous.
     """
     from scipy.spatial.transform import Rotation, Slerp
 
-    q = np.asarray(qpos, dtype=np.float64)
-    if q.ndim != 2 or q.shape[1] != QPOS_DIM:
-        raise ValueError(f"qpos must be (T, {QPOS_DIM}), got {q.shape}")
+    q = np.asarray(pose, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] < 7:
+        raise ValueError(f"pose must be (T, 7 + k), got {q.shape}")
     if not (src_fps > 0 and dst_fps > 0):
         raise ValueError(f"fps must be positive, got {src_fps} -> {dst_fps}")
     n = q.shape[0]
@@ -182,8 +193,7 @@ def resample(qpos: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS) -> n
     t_src = np.arange(n) / float(src_fps)
     duration = t_src[-1]
     m = int(np.floor(duration * dst_fps + 1e-9)) + 1
-    t_dst = np.arange(m) / float(dst_fps)
-    t_dst = np.minimum(t_dst, duration)
+    t_dst = np.minimum(np.arange(m) / float(dst_fps), duration)
 
     # Linear interpolation of every column, vectorised.
     pos = t_dst * src_fps
@@ -196,3 +206,11 @@ def resample(qpos: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS) -> n
     xyzw = Slerp(t_src, rots)(t_dst).as_quat()
     out[:, 3:7] = normalize_quats(xyzw[:, [3, 0, 1, 2]])
     return out
+
+
+def resample(qpos: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS) -> np.ndarray:
+    """Resample a `(T, 36)` qpos from `src_fps` to `dst_fps` (see `resample_pose`)."""
+    q = np.asarray(qpos, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != QPOS_DIM:
+        raise ValueError(f"qpos must be (T, {QPOS_DIM}), got {q.shape}")
+    return resample_pose(q, src_fps, dst_fps)

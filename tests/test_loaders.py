@@ -118,7 +118,8 @@ def q50() -> np.ndarray:
 
 
 def test_supported_formats():
-    assert SUPPORTED_FORMATS == ("unitree_csv", "bones_seed_csv", "qpos_npz", "beyondmimic_npz", "gmr_pkl")
+    assert SUPPORTED_FORMATS == ("unitree_csv", "bones_seed_csv", "qpos_npz", "omniretarget_npz", "holosoma_npz",
+                                 "beyondmimic_npz", "gmr_pkl", "motion_lib_pkl")
 
 
 def test_roundtrip_unitree_csv_with_sidecar(tmp_path, q50):
@@ -345,9 +346,9 @@ def test_bones_seed_in_metres_is_refused(tmp_path):
 def test_detection_of_each_format(tmp_path, q50):
     assert detect_format(write_unitree_csv(tmp_path / "a.csv", q50)) == "unitree_csv"
     assert detect_format(write_bones(tmp_path / "b.csv", 3, (0, 0, 79), (0, 0, 0), np.zeros(29))) == "bones_seed_csv"
-    assert detect_format(write_qpos_npz(tmp_path / "c.npz", q50, 50)) == "qpos_npz"
+    assert detect_format(write_qpos_npz(tmp_path / "c.npz", q50, 50)) == "holosoma_npz"  # xyz first
     np.savez(tmp_path / "d.npz", fps=50, joint_pos=q50, body_pos_w=np.zeros((len(q50), 2, 3)))
-    assert detect_format(tmp_path / "d.npz") == "qpos_npz"  # holosoma: 36-wide joint_pos
+    assert detect_format(tmp_path / "d.npz") == "holosoma_npz"  # 36-wide joint_pos
     np.savez(tmp_path / "e.npz", fps=50, joint_pos=q50[:, 7:], body_pos_w=np.zeros((len(q50), 2, 3)),
              body_quat_w=np.zeros((len(q50), 2, 4)))
     assert detect_format(tmp_path / "e.npz") == "beyondmimic_npz"
