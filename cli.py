@@ -13,15 +13,20 @@ def annotate(
     paths: list[str] = typer.Argument(..., help="Motion files and folders (searched recursively)."),
     out: str = typer.Option(..., "--out", "-o", help="Output .parquet file, or a folder for part files."),
     config: str = typer.Option(None, "--config", help="TOML file overriding stage parameters."),
-    format: str = typer.Option(None, "--format", help="Force one input format (default: detect)."),
+    format: str = typer.Option(None, "--format", help="Force one input format (default: detect), e.g. "
+                               "omniretarget_npz or holosoma_npz for a qpos npz (docs/formats.md)."),
     fps: float = typer.Option(None, "--fps", help="Frame rate of inputs that do not store one."),
     robot: str = typer.Option(None, "--robot", help="G1 MJCF to use instead of the mjlab asset."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    fill_missing_joints: bool = typer.Option(False, "--fill-missing-joints",
+                                             help="Set G1 joints a file's joint_names lack to the default pose "
+                                                  "(said per clip) instead of refusing the file."),
 ):
     """Reconstruct the support geometry of every clip and write the motion-terrain dataset."""
     from terrainforge import commands
-    raise typer.Exit(commands.annotate(paths, out, config, format, fps, robot, quiet, json_out))
+    raise typer.Exit(commands.annotate(paths, out, config, format, fps, robot, quiet, json_out,
+                                       fill_missing_joints=fill_missing_joints))
 
 
 @terrainforge_app.command()

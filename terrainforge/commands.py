@@ -29,7 +29,7 @@ def _console(quiet: bool, json_out: bool) -> Console:
 
 def annotate(paths: list[str], out: str, config: str | None = None, format: str | None = None,
              fps: float | None = None, robot: str | None = None, quiet: bool = False,
-             json_out: bool = False) -> int:
+             json_out: bool = False, fill_missing_joints: bool = False) -> int:
     console = _console(quiet, json_out)
     try:
         params = PipelineParams.from_toml(config) if config else PipelineParams()
@@ -41,7 +41,7 @@ def annotate(paths: list[str], out: str, config: str | None = None, format: str 
             raise UsageError(f"--fps {fps}: must be positive")
         if not (out.endswith(".parquet") or not Path(out).suffix):
             raise UsageError(f"--out {out}: give a .parquet file or a folder for part files")
-        clips, missing = discover(paths)
+        clips, missing = discover(paths, format)
         if not clips and missing:
             raise UsageError(missing[0].reason)
         with console.status("loading the G1 model"):
@@ -60,7 +60,7 @@ def annotate(paths: list[str], out: str, config: str | None = None, format: str 
         def on_clip(clip, record, failure):
             progress.update(task, advance=1, clip=clip.source if failure is None else f"[red]{clip.source}")
         summary = run_corpus(clips, out, model, params, robot_sha, format=format, fps=fps,
-                             on_clip=on_clip, failures=missing)
+                             on_clip=on_clip, failures=missing, fill_missing_joints=fill_missing_joints)
     if json_out:
         print(json.dumps(summary.to_dict(), indent=2))
     else:
@@ -80,6 +80,8 @@ def show_summary(console: Console, summary, out: str) -> None:
                   f"in {summary.wall_seconds:.1f} s; failed {summary.failed}")
     for failure in summary.failures:
         console.print(f"  [red]failed[/red] {failure.reason}")
+    for note in summary.notes:
+        console.print(f"  [yellow]note[/yellow] {note.source}: {note.reason}")
     if summary.failures:
         console.print(f"failure manifest: {failures_path(out)}")
 

@@ -7,6 +7,7 @@ from path and content, so the same corpus gives the same dataset.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import time
@@ -15,7 +16,7 @@ from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 from terrainforge.dataset import ClipRecord, DatasetWriter, clip_id_for, dataset_metadata
-from terrainforge.loaders import load_motion
+from terrainforge.loaders import clip_names, load_motion
 from terrainforge.motion import MotionError
 from terrainforge.params import PipelineParams
 from terrainforge.pipeline import annotate_motion, to_record
@@ -28,7 +29,8 @@ COMPANION_SUFFIXES = (".json", ".md", ".txt", ".png", ".jpg", ".xml", ".toml", "
 @dataclass(frozen=True)
 class ClipInput:
     path: Path
-    source: str          # relative to the corpus root
+    source: str          # relative to the corpus root; "<file>#<clip>" for a clip of a motion library
+    clip: str | None = None   # the clip's name inside a motion library (None: the file is one clip)
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,7 @@ class Summary:
     clips_by_category: dict[str, int] = field(default_factory=dict)
     failures: list[Failure] = field(default_factory=list)
     wall_seconds: float = 0.0
+    notes: list[Failure] = field(default_factory=list)   # written clips with a caveat (joints filled)
 
     def add(self, record: ClipRecord) -> None:
         self.written += 1
@@ -64,11 +67,13 @@ class Summary:
                 "interaction_seconds": {k: round(v, 3) for k, v in sorted(self.interaction_seconds.items())},
                 "clips_by_category": dict(sorted(self.clips_by_category.items())),
                 "failures": [{"source": f.source, "reason": f.reason} for f in self.failures],
+                "notes": [{"source": n.source, "note": n.reason} for n in self.notes],
                 "wall_seconds": round(self.wall_seconds, 2)}
 
 
-def discover(paths: Iterable[str | Path]) -> tuple[list[ClipInput], list[Failure]]:
-    """Motion files under the given files and folders (recursively), and the unusable ones."""
+def discover(paths: Iterable[str | Path], format: str | None = None) -> tuple[list[ClipInput], list[Failure]]:
+    """Motion clips under the given files and folders (recursively), and the unusable ones; a motion
+    library gives one input per clip."""
     paths = list(paths)
     inputs: list[ClipInput] = []
     failures: list[Failure] = []
@@ -86,6 +91,7 @@ def discover(paths: Iterable[str | Path]) -> tuple[list[ClipInput], list[Failure
             inputs.append(ClipInput(path, path.name))
         else:
             failures.append(Failure(str(path), f"{path}: no such file or folder"))
+    inputs, failures = expand_libraries(inputs, failures, format)
     seen, unique = set(), []
     for clip in sorted(inputs, key=lambda c: c.source):
         if clip.source not in seen:
@@ -94,26 +100,68 @@ def discover(paths: Iterable[str | Path]) -> tuple[list[ClipInput], list[Failure
     return unique, failures
 
 
+def expand_libraries(inputs: list[ClipInput], failures: list[Failure],
+                     format: str | None = None) -> tuple[list[ClipInput], list[Failure]]:
+    """Each motion library (a pickle of many clips) becomes one input per clip; one that cannot be
+    read is a failure, and every other input is kept."""
+    out, failures = [], list(failures)
+    for clip in inputs:
+        if clip.clip is not None or clip.path.suffix.lower() not in (".pkl", ".pickle"):
+            out.append(clip)
+            continue
+        try:
+            names = clip_names(clip.path, format)
+        except MotionError as error:
+            failures.append(Failure(clip.source, str(error).splitlines()[0]))
+            continue
+        if not names:
+            out.append(clip)
+        out.extend(ClipInput(clip.path, f"{clip.source}#{n}", n) for n in names)
+    return out, failures
+
+
+@functools.lru_cache(maxsize=4)
+def _digest(path: str, size: int, mtime_ns: int) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
 def file_digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    st = path.stat()  # a library's clips share one file: read it once
+    return _digest(str(path.resolve()), st.st_size, st.st_mtime_ns)
+
+
+def clip_id(clip: ClipInput) -> str:
+    """Stable id from the relative path and the content; a library clip adds its name to both."""
+    digest = file_digest(clip.path)
+    if clip.clip is None:
+        return clip_id_for(clip.source, digest)
+    stem = clip.source.rsplit("#", 1)[0].rsplit(".", 1)[0]
+    named = hashlib.sha256(f"{digest}#{clip.clip}".encode()).hexdigest()
+    return clip_id_for(f"{stem}/{clip.clip.replace('.', '_')}.clip", named)
 
 
 def annotate_clip(clip: ClipInput, model, params: PipelineParams, format: str | None = None,
-                  fps: float | None = None) -> ClipRecord:
-    """One file to one dataset row; raises MotionError (a one-line reason) when it cannot."""
+                  fps: float | None = None, fill_missing_joints: bool = False,
+                  notes: list[Failure] | None = None) -> ClipRecord:
+    """One clip to one dataset row; raises MotionError (a one-line reason) when it cannot.
+    A caveat about a written clip (joints filled) is appended to `notes`."""
     if clip.path.suffix.lower() not in MOTION_SUFFIXES and format is None:
         raise MotionError(f"{clip.path}: unknown motion format '{clip.path.suffix or '(no extension)'}' "
                           f"(expected one of {', '.join(MOTION_SUFFIXES)}, or pass --format)")
-    motion = load_motion(clip.path, format=format, fps=fps)
+    motion = load_motion(clip.path, format=format, fps=fps, clip=clip.clip,
+                         fill_missing_joints=fill_missing_joints)
     annotation = annotate_motion(motion, model, params)
-    record = to_record(annotation, motion, clip_id_for(clip.source, file_digest(clip.path)), clip.source)
+    record = to_record(annotation, motion, clip_id(clip), clip.source)
+    if motion.joints_filled and notes is not None:
+        notes.append(Failure(clip.source, f"{len(motion.joints_filled)} missing joint(s) set to the default "
+                                          f"pose: {', '.join(motion.joints_filled)}"))
     return record
 
 
 def run_corpus(clips: list[ClipInput], out: str | Path, model, params: PipelineParams, robot_hash: str,
                format: str | None = None, fps: float | None = None,
                on_clip: Callable[[ClipInput, ClipRecord | None, Failure | None], None] | None = None,
-               failures: list[Failure] | None = None) -> Summary:
+               failures: list[Failure] | None = None, fill_missing_joints: bool = False) -> Summary:
     """Annotate every clip into `out`; failures go to the summary and `failures_path(out)`."""
     summary = Summary(failures=list(failures or []))
     summary.failed = len(summary.failures)
@@ -122,7 +170,7 @@ def run_corpus(clips: list[ClipInput], out: str | Path, model, params: PipelineP
         for clip in clips:
             record, failure = None, None
             try:
-                record = annotate_clip(clip, model, params, format, fps)
+                record = annotate_clip(clip, model, params, format, fps, fill_missing_joints, summary.notes)
             except MotionError as error:
                 failure = Failure(clip.source, str(error).splitlines()[0])
             except Exception as error:  # an annotation bug must not lose the rest of the corpus

@@ -23,6 +23,7 @@ from terrainforge.contact import ContactParams
 from terrainforge.expand import ExpandParams
 from terrainforge.fit import FitParams
 from terrainforge.floor import FloorParams
+from terrainforge.objects import ObjectParams
 from terrainforge.penetration import PenetrationParams
 from terrainforge.replay import ReplayParams
 from terrainforge.settle import SettleParams
@@ -36,6 +37,7 @@ class ParamsError(ValueError):
 class PipelineParams:
     replay: ReplayParams = field(default_factory=ReplayParams)
     contact: ContactParams = field(default_factory=ContactParams)
+    objects: ObjectParams = field(default_factory=ObjectParams)
     floor: FloorParams = field(default_factory=FloorParams)
     penetration: PenetrationParams = field(default_factory=PenetrationParams)
     cluster: ClusterParams = field(default_factory=ClusterParams)
@@ -70,7 +72,10 @@ class PipelineParams:
                 elif not isinstance(table[name], expected):
                     raise ParamsError(f"{source}: {stage}.{name} must be {expected.__name__}, "
                                       f"got {type(value).__name__}")
-            values[stage] = dataclasses.replace(default, **table)
+            try:
+                values[stage] = dataclasses.replace(default, **table)
+            except ValueError as error:  # a stage's own range check
+                raise ParamsError(f"{source}: [{stage}] {error}") from None
         return cls(**values)
 
     @classmethod

@@ -20,6 +20,7 @@ from terrainforge.fit import BoxFit, fit_boxes, merge_overlapping
 from terrainforge.floor import estimate_floor, split_floor
 from terrainforge.geometry import matrix_to_quat
 from terrainforge.motion import Motion
+from terrainforge.objects import drop_object_contacts
 from terrainforge.params import PipelineParams
 from terrainforge.penetration import RobotVolume, filter_penetrating
 from terrainforge.replay import Replay, replay
@@ -34,11 +35,12 @@ class Annotation:
     floor_z: float
     primitives: tuple[Primitive, ...]
     category: str
-    contacts: Contacts          # all detected contacts
+    contacts: Contacts          # detected contacts, less those on a moving object
     supports: Contacts          # terrain contacts that survived the filters
     labels: np.ndarray          # cluster label per support contact
     fits: tuple[BoxFit, ...]    # the boxes, aligned with `primitives`
     validation: Validation = Validation()   # physical checks of the result (terrainforge.validate)
+    object_contacts: Contacts | None = None  # contacts on the clip's moving object (terrainforge.objects)
 
     @property
     def contact_frames(self) -> int:
@@ -58,8 +60,10 @@ def to_primitive(fit: BoxFit, category: str, supports: Contacts) -> Primitive:
                      last_frame=int(supports.last_frame[m].max()), num_points=int(len(m)), links=links)
 
 
-def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams()) -> Annotation:
-    contacts = detect_contacts(rep, params.contact)
+def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
+                    object_pose: np.ndarray | None = None) -> Annotation:
+    contacts, on_object = drop_object_contacts(detect_contacts(rep, params.contact), rep, object_pose,
+                                               params.objects)
     floor_z = estimate_floor(contacts, rep, params.floor)
     _, candidates = split_floor(contacts, floor_z, params.floor)
     candidates = plausible_supports(candidates, params.contact)
@@ -79,12 +83,13 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams()) -> A
     primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))
     return Annotation(floor_z=floor_z, primitives=primitives, category=clip_category,
                       contacts=contacts, supports=supports, labels=labels, fits=tuple(fits),
-                      validation=validate_clip(rep, primitives, floor_z, contacts))
+                      validation=validate_clip(rep, primitives, floor_z, contacts),
+                      object_contacts=on_object)
 
 
 def annotate_motion(motion: Motion, model: mujoco.MjModel,
                     params: PipelineParams = PipelineParams()) -> Annotation:
-    return annotate_replay(replay(motion, model, params.replay), params)
+    return annotate_replay(replay(motion, model, params.replay), params, motion.object_pose)
 
 
 def to_record(annotation: Annotation, motion: Motion, clip_id: str, source: str) -> ClipRecord:
