@@ -16,6 +16,7 @@ from __future__ import annotations
 import bz2
 import gzip
 import io
+import _compat_pickle
 import lzma
 import pickle
 import zlib
@@ -115,12 +116,17 @@ class _Unpickler(pickle._Unpickler):  # the Python unpickler: its BUILD can be e
         self.raw = file
 
     def find_class(self, module: str, name: str) -> Any:
+        if self.proto < 3 and self.fix_imports:  # Python 2 names, as protocols 0-2 write them
+            module, name = _compat_pickle.NAME_MAPPING.get((module, name), (module, name))
+            module = _compat_pickle.IMPORT_MAPPING.get(module, module)
         if (module, name) in _SAFE_GLOBALS:
             return super().find_class(module, name)
         if module in _JOBLIB_MODULES and name == "NumpyArrayWrapper":
             return _ArrayWrapper
         if (module, name) == ("copyreg", "_reconstructor"):
             return _reconstructor
+        if (module, name) == ("builtins", "object"):  # the base _reconstructor names; inert alone
+            return object
         if module == "numpy" and name.endswith("DType") or module == "numpy.dtypes":
             # numpy >= 1.25 may pickle dtype classes such as numpy.dtypes.Float64DType
             obj = super().find_class(module, name)
