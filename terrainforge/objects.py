@@ -12,11 +12,13 @@ directly, in two tests:
    before lifting it and after setting it down. Only hands (`hand_links`): a pelvis or a thigh
    also keeps its place relative to a box the robot walks along with, without touching it.
 2. *Within the object's reach.* The object's size is not in the file, but the hands that moved it
-   touched its surface: the farthest hand sample from the object's origin over the frames the hands
-   moved with it bounds the part of the object the robot was seen touching (the hand's own thickness
-   is the margin). A contact closer than that to the object's origin at any frame of its span lies
-   on the object. Only hand samples define the reach: a torso or a leg moving in step with a
-   carried box is the body carrying the hands, not a contact with the box.
+   touched its surface: where each hand held it, its sample nearest the object's origin marks that
+   surface, and the farthest such mark over the clip (plus `reach_margin` for retargeting error)
+   bounds the part of the object the robot was seen touching. A contact closer than that to the
+   object's origin at any frame of its span lies on the object. Only hand samples define the
+   reach: a torso or a leg moving in step with a carried box is the body carrying the hands, not
+   a contact with the box. A box's far corners can lie beyond this reach (it is a sphere through
+   the held faces): contacts there are caught by test 1 only.
 
 An object that never moves (less than `min_travel` over the clip) is left alone: it behaves as
 terrain. See docs/pipeline.md and docs/formats.md (the `(T, 43)` OmniRetarget layout).
@@ -40,12 +42,15 @@ class ObjectParams:
         frame; range (0, 5].
     min_travel: object travel (m) within a window that counts as moving (well above mocap jitter
         of a resting object, a few millimetres); range (0, 1].
+    reach_margin: added to the distance at which the hands touched the object (m): retargeted hands
+        float or sink 1-5 cm relative to the true surface; range [0, 0.2].
     hand_links: link groups whose samples define the object's reach (they manipulate objects).
     chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
 
     attach_tol: float = 0.03
     attach_window: float = 0.3
     min_travel: float = 0.05
+    reach_margin: float = 0.05
     hand_links: tuple = ("left_hand", "right_hand")
     chunk: int = 256
 
@@ -54,6 +59,8 @@ class ObjectParams:
             value = getattr(self, name)
             if not lo < value <= hi:
                 raise ValueError(f"ObjectParams.{name} = {value}: expected in ({lo}, {hi}]")
+        if not 0.0 <= self.reach_margin <= 0.2:
+            raise ValueError(f"ObjectParams.reach_margin = {self.reach_margin}: expected in [0, 0.2]")
         if self.chunk < 1:
             raise ValueError(f"ObjectParams.chunk = {self.chunk}: expected >= 1")
 
@@ -104,20 +111,29 @@ def held_windows(replay: Replay, index: np.ndarray, object_pose: np.ndarray, mov
 
 
 def object_reach(replay: Replay, object_pose: np.ndarray, params: ObjectParams = ObjectParams()) -> float:
-    """Farthest distance (m) from the object's origin of a hand sample while the hand moved with it;
-    0 when no hand ever did."""
+    """How far (m) from the object's origin the hands touched it while they moved it, plus
+    `reach_margin`; 0 when no hand ever moved with it.
+
+    At each held window's first frame, each hand's held sample nearest the origin marks the
+    object's surface there (the rest of the hand reaches beyond it); the farthest such mark over
+    the clip bounds the part of the object the robot was seen touching."""
     moving = moving_windows(object_pose, replay.fps, params)
     if not moving.any():
         return 0.0
     names = np.array(replay.link_names)
+    hand_of = {name: i for i, name in enumerate(params.hand_links)}
     hands = np.flatnonzero(np.isin(names[replay.sample_link], params.hand_links))
-    reach = 0.0
+    nearest = np.full((moving.size, len(hand_of)), np.inf)      # per window start, per hand
     for start in range(0, len(hands), params.chunk):
-        held, local = held_windows(replay, hands[start:start + params.chunk], object_pose, moving, params)
-        if held.any():
-            t, k = np.nonzero(held)  # a held window's first frame stands for it: the sample held still
-            reach = max(reach, float(np.linalg.norm(local[t, k], axis=1).max()))
-    return reach
+        index = hands[start:start + params.chunk]
+        held, local = held_windows(replay, index, object_pose, moving, params)
+        dist = np.where(held, np.linalg.norm(local[: moving.size], axis=2), np.inf)   # (T-w+1, K)
+        for name, h in hand_of.items():
+            mine = names[replay.sample_link[index]] == name
+            if mine.any():
+                nearest[:, h] = np.minimum(nearest[:, h], dist[:, mine].min(axis=1))
+    seen = np.isfinite(nearest)
+    return float(nearest[seen].max()) + params.reach_margin if seen.any() else 0.0
 
 
 def on_object(contacts: Contacts, replay: Replay, object_pose: np.ndarray | None,
