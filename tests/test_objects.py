@@ -37,17 +37,18 @@ def test_params_are_checked():
 
 @pytest.fixture(scope="module")
 def carried(g1_model):
-    """The zero-pose robot walks 1 s along x carrying a box held at its right hand, then stands 2 s:
+    """The zero-pose robot walks 1 s along x pushing a box with its right hand, then stands 2 s:
     (replay, box pose, a right-hand sample, a right-foot sample)."""
     walk, stand = int(FPS), int(2 * FPS)
     x = np.concatenate([0.5 * np.arange(walk) / FPS, np.full(stand, 0.5 * (walk - 1) / FPS)])
     rep = replay(rigid_motion(np.stack([x, 0 * x, np.full_like(x, STAND_HEIGHT)], axis=1)), g1_model)
     link = np.array(rep.link_names)[rep.sample_link]
-    hand = int(np.flatnonzero(link == "right_hand")[0])
+    right = np.flatnonzero(link == "right_hand")
+    hand = int(right[np.argmax(rep.samples_at(0)[right, 0])])     # the hand's frontmost sample
     foot = int(np.flatnonzero(link == "right_foot")[0])
     hand_pos, _ = rep.samples(np.array([hand]))
     pose = np.zeros((rep.num_frames, 7))
-    pose[:, :3] = hand_pos[:, 0] + [0.12, 0.0, 0.0]   # box centre 12 cm in front of the hand
+    pose[:, :3] = hand_pos[:, 0] + [0.05, 0.0, 0.0]   # box centre 5 cm in front of it
     pose[:, 3] = 1.0
     return rep, pose, hand, foot
 
@@ -70,11 +71,11 @@ def test_hand_that_carried_the_box_and_points_within_its_reach(carried):
     # right hand holds it
     right = ObjectParams(hand_links=("right_hand",))
     reach = object_reach(rep, pose, right)
-    assert 0.05 <= reach <= 0.12 + right.reach_margin + 1e-9   # the held sample 12 cm from the centre or nearer
+    assert reach == pytest.approx(0.05 + right.reach_margin, abs=1e-6)   # the frontmost sample touched it
     c = contacts_at(rep, [(hand, 60, 140), (foot, 60, 140)])
     assert on_object(c, rep, pose, right).tolist() == [True, False]    # the foot on the floor is not on the box
     # a point on the box, touched by the foot while the box rests: within the hand's reach
-    near = dataclasses.replace(c, position=np.array([pose[100, :3] + [0.0, 0.0, -0.03], c.position[1]]))
+    near = dataclasses.replace(c, position=np.array([pose[100, :3] + [0.0, 0.0, -0.08], c.position[1]]))
     assert on_object(near, rep, pose, right).tolist() == [True, False]
     # a hand resting on the box long after it stopped: no longer moving with it, but within its reach
     late = contacts_at(rep, [(hand, 120, 140)])
