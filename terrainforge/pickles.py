@@ -187,7 +187,10 @@ def read_pickle(data: bytes) -> Any:
     """
     stream, _ = decompress(data)
     try:
-        return _Unpickler(io.BytesIO(stream)).load()
+        obj = _Unpickler(io.BytesIO(stream)).load()
+        if isinstance(obj, _ArrayWrapper):
+            raise pickle.UnpicklingError("a joblib array wrapper without its array")
+        return obj
     except _RefusedGlobal as exc:
         raise PickleRefused(f"unsafe pickle refused: it asks for {exc}") from None
     except pickle.UnpicklingError as exc:

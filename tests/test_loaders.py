@@ -540,13 +540,13 @@ def test_unsafe_pickle_is_refused_and_not_run(tmp_path, payload_cls):
     assert not marker.exists()
 
 
-def test_joblib_style_pickle_refused(tmp_path):
+def test_broken_joblib_streams_refused(tmp_path):
     path = tmp_path / "phc.pkl"
-    # GLOBAL opcode naming joblib's array wrapper, as joblib.dump writes it.
+    # GLOBAL opcode naming joblib's array wrapper, as joblib.dump writes it, but no state or data
     path.write_bytes(b"\x80\x02cjoblib.numpy_pickle\nNumpyArrayWrapper\nq\x00)\x81q\x01.")
-    expect_error(path, "joblib")
-    path.write_bytes(b"\x78\x9c" + b"\x00" * 20)  # zlib-compressed joblib dump
-    expect_error(path, "compressed")
+    expect_error(path, "array wrapper without its array")
+    path.write_bytes(b"\x78\x9c" + b"\x00" * 20)  # a zlib header and garbage
+    expect_error(path, "corrupt compressed pickle")
 
 
 # ------------------------------------------------------------------------------------------
