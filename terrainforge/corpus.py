@@ -22,8 +22,10 @@ from terrainforge.params import PipelineParams
 from terrainforge.pipeline import annotate_motion, to_record
 
 MOTION_SUFFIXES = (".csv", ".npz", ".pkl", ".pickle")
-# Files that sit beside motions (sidecars, ground truth, previews, notes) and are not clips.
-COMPANION_SUFFIXES = (".json", ".md", ".txt", ".png", ".jpg", ".xml", ".toml", ".yaml", ".yml")
+# Files that sit beside motions (sidecars, ground truth, previews, notes, scene and object models
+# such as the OmniRetarget data set's URDF and OBJ boxes) and are not clips.
+COMPANION_SUFFIXES = (".json", ".md", ".txt", ".png", ".jpg", ".xml", ".toml", ".yaml", ".yml",
+                      ".obj", ".mtl", ".urdf", ".sdf", ".stl", ".ply", ".glb", ".gltf", ".dae", ".mp4", ".gif")
 
 
 @dataclass(frozen=True)

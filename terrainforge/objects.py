@@ -12,8 +12,8 @@ directly, in two tests:
    before lifting it and after setting it down. Only hands (`hand_links`): a pelvis or a thigh
    also keeps its place relative to a box the robot walks along with, without touching it.
 2. *Within the object's reach.* The object's size is not in the file, but the hands that moved it
-   touched its surface: where each hand held it, its sample nearest the object's origin marks that
-   surface, and the farthest such mark over the clip (plus `reach_margin` for retargeting error)
+   touched its surface: where the hands held it, the held sample nearest the object's origin marks
+   that surface, and the farthest such mark over the clip (plus `reach_margin` for retargeting error)
    bounds the part of the object the robot was seen touching. A contact closer than that to the
    object's origin at any frame of its span lies on the object. Only hand samples define the
    reach: a torso or a leg moving in step with a carried box is the body carrying the hands, not
@@ -114,24 +114,21 @@ def object_reach(replay: Replay, object_pose: np.ndarray, params: ObjectParams =
     """How far (m) from the object's origin the hands touched it while they moved it, plus
     `reach_margin`; 0 when no hand ever moved with it.
 
-    At each held window's first frame, each hand's held sample nearest the origin marks the
-    object's surface there (the rest of the hand reaches beyond it); the farthest such mark over
-    the clip bounds the part of the object the robot was seen touching."""
+    At each held window's first frame, the held hand sample nearest the origin marks the object's
+    surface there (the rest of the hand reaches beyond it; of two holding hands the nearer one
+    counts, so that a free hand that merely moves in step with the object cannot inflate the
+    reach); the farthest such mark over the clip bounds the part of the object the robot was seen
+    touching."""
     moving = moving_windows(object_pose, replay.fps, params)
     if not moving.any():
         return 0.0
     names = np.array(replay.link_names)
-    hand_of = {name: i for i, name in enumerate(params.hand_links)}
     hands = np.flatnonzero(np.isin(names[replay.sample_link], params.hand_links))
-    nearest = np.full((moving.size, len(hand_of)), np.inf)      # per window start, per hand
+    nearest = np.full(moving.size, np.inf)      # per window start
     for start in range(0, len(hands), params.chunk):
-        index = hands[start:start + params.chunk]
-        held, local = held_windows(replay, index, object_pose, moving, params)
+        held, local = held_windows(replay, hands[start:start + params.chunk], object_pose, moving, params)
         dist = np.where(held, np.linalg.norm(local[: moving.size], axis=2), np.inf)   # (T-w+1, K)
-        for name, h in hand_of.items():
-            mine = names[replay.sample_link[index]] == name
-            if mine.any():
-                nearest[:, h] = np.minimum(nearest[:, h], dist[:, mine].min(axis=1))
+        nearest = np.minimum(nearest, dist.min(axis=1, initial=np.inf))
     seen = np.isfinite(nearest)
     return float(nearest[seen].max()) + params.reach_margin if seen.any() else 0.0
 

@@ -302,3 +302,50 @@ def test_all_omniretarget_files_load_and_round_trip(tmp_path):
                                    raw.qpos)
         lib = write_motion_lib_pkl(tmp_path / "l.pkl", {name: (raw.qpos, 30.0)}, compress=3)
         np.testing.assert_allclose(read_clip(lib, clip=name)[0].qpos, raw.qpos)
+
+
+# ------------------------------------------------------------------------------------------
+# corpus runs
+# ------------------------------------------------------------------------------------------
+
+def test_annotate_library_and_filled_joints(tmp_path, g1_model, capsys):
+    """One row per library clip; a 23-joint file fails naming its joints, or is written with a note."""
+    import json
+
+    from constructed import hop_onto
+    from terrainforge import commands
+    from terrainforge.dataset import read_dataset, records_from_table
+
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    hop = hop_onto(0.25, rest=1.5).qpos
+    write_motion_lib_pkl(corpus / "lib.pkl", {"hop": (hop, 50.0), "walk": (motion(), 30.0)}, compress=3)
+    keep = [i for i, n in enumerate(G1_JOINT_NAMES) if "wrist" not in n]
+    np.savez(corpus / "g1_23.npz", joint_pos=np.concatenate([hop[:, :7], hop[:, 7:][:, keep]], axis=1),
+             fps=50, joint_names=np.array(G1_JOINT_NAMES)[keep])
+    for fill, out in ((False, tmp_path / "a.parquet"), (True, tmp_path / "b.parquet")):
+        code = commands.annotate([str(corpus)], str(out), json_out=True, fill_missing_joints=fill)
+        summary = json.loads(capsys.readouterr().out)
+        records = {r.source: r for r in records_from_table(read_dataset(out))}
+        assert {"lib.pkl#hop", "lib.pkl#walk"} <= set(records)
+        assert len({r.clip_id for r in records.values()}) == len(records)
+        assert records["lib.pkl#hop"].category == "box"
+        failures = [json.loads(line) for line in out.with_suffix(".failures.jsonl").read_text().splitlines()]
+        if fill:
+            assert code == 0 and "g1_23.npz" in records and failures == []
+            assert summary["notes"] == [{"source": "g1_23.npz", "note": "6 missing joint(s) set to the default "
+                                         "pose: " + ", ".join(n for n in G1_JOINT_NAMES if "wrist" in n)}]
+        else:
+            assert code == 1 and "g1_23.npz" not in records
+            assert "left_wrist_roll_joint" in failures[0]["reason"]
+
+
+@pytest.mark.slow
+@pytest.mark.realdata
+def test_all_omniretarget_files_annotate(tmp_path, g1_model):
+    from terrainforge.corpus import run_corpus
+    from terrainforge.params import PipelineParams
+    clips, missing = discover([omni_dir()])
+    assert [c.source for c in clips] == [f"{n}.npz" for n in OMNI_CLIPS] and missing == []
+    summary = run_corpus(clips, tmp_path / "o.parquet", g1_model, PipelineParams(), "test")
+    assert summary.written == 7 and summary.failed == 0, summary.failures

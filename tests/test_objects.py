@@ -67,9 +67,9 @@ def contacts_at(rep, rows) -> Contacts:
 
 def test_hand_that_carried_the_box_and_points_within_its_reach(carried):
     rep, pose, hand, foot = carried
-    # the whole robot moves rigidly here, so the left hand would move with the box too: only the
-    # right hand holds it
-    right = ObjectParams(hand_links=("right_hand",))
+    # the whole robot moves rigidly here, so the left hand moves in step with the box too, farther
+    # from it: the nearer hand marks the box's surface
+    right = ObjectParams()
     reach = object_reach(rep, pose, right)
     assert reach == pytest.approx(0.05 + right.reach_margin, abs=1e-6)   # the frontmost sample touched it
     c = contacts_at(rep, [(hand, 60, 140), (foot, 60, 140)])
