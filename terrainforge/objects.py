@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.contact import Contacts
+from terrainforge.geometry import quat_to_matrix
 from terrainforge.replay import Replay
 
 
@@ -63,16 +64,6 @@ class ObjectParams:
             raise ValueError(f"ObjectParams.reach_margin = {self.reach_margin}: expected in [0, 0.2]")
         if self.chunk < 1:
             raise ValueError(f"ObjectParams.chunk = {self.chunk}: expected >= 1")
-
-
-def quat_to_matrix(quat_wxyz: np.ndarray) -> np.ndarray:
-    """(T, 4) unit quaternions w x y z -> (T, 3, 3) rotation matrices."""
-    w, x, y, z = np.moveaxis(np.asarray(quat_wxyz, dtype=np.float64), -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
 
 
 def to_object_frame(points: np.ndarray, object_pose: np.ndarray) -> np.ndarray:

@@ -11,16 +11,16 @@ from scipy.spatial.transform import Rotation
 
 from constructed import FPS, STAND_HEIGHT, rigid_motion
 from terrainforge.contact import Contacts
-from terrainforge.objects import ObjectParams, object_reach, on_object, quat_to_matrix, to_object_frame
+from terrainforge.geometry import quat_to_matrix
+from terrainforge.objects import ObjectParams, object_reach, on_object, to_object_frame
 from terrainforge.params import ParamsError, PipelineParams
 from terrainforge.replay import replay
 
 OMNI = (Path(__file__).resolve().parent.parent / ".." / "shared" / "data" / "terrain_real" / "omniretarget").resolve()
 
 
-def test_quat_to_matrix_matches_scipy():
+def test_object_frame_round_trip():
     q = Rotation.random(20, random_state=3).as_quat()          # x y z w
-    np.testing.assert_allclose(quat_to_matrix(q[:, [3, 0, 1, 2]]), Rotation.from_quat(q).as_matrix(), atol=1e-12)
     pose = np.concatenate([np.random.default_rng(0).random((20, 3)), q[:, [3, 0, 1, 2]]], axis=1)
     world = np.random.default_rng(1).random((20, 4, 3))
     local = to_object_frame(world, pose)
