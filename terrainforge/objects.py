@@ -21,7 +21,7 @@ directly, in two tests:
    the held faces): contacts there are caught by test 1 only.
 
 An object that never moves (less than `min_travel` over the clip) is left alone: it behaves as
-terrain. See docs/pipeline.md and docs/formats.md (the `(T, 43)` OmniRetarget layout).
+terrain. See docs/formats.md ("Objects", and the `(T, 43)` OmniRetarget layout).
 """
 
 from __future__ import annotations
