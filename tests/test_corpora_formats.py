@@ -263,10 +263,26 @@ def test_corrupt_and_unsupported_pickles(tmp_path):
     expect(tmp_path / "cut.pkl", "not a valid pickle")
     (tmp_path / "lz4.pkl").write_bytes(b"\x04\x22\x4d\x18" + b"\x00" * 20)
     expect(tmp_path / "lz4.pkl", "lz4")
+    body = buf.getvalue()
+    assert b"M\x90\x01" in body   # the shape's 400 rows, as BININT2
     with pytest.raises(PickleRefused, match="truncated"):
-        # a wrapper claiming a huge array in a tiny file: refused, nothing allocated
-        body = buf.getvalue().replace(b"\x90\x01", b"\xff\xff", 1)
-        read_pickle(body[:1500])
+        # a wrapper claiming 65535 rows in a file that holds 400: fewer bytes than the shape needs
+        read_pickle(body.replace(b"M\x90\x01", b"M\xff\xff", 1))
+    # torch tensors need torch's own unpickling code: refused, saying what to do
+    (tmp_path / "torch.pkl").write_bytes(b"\x80\x02ctorch._utils\n_rebuild_tensor_v2\nq\x00.")
+    expect(tmp_path / "torch.pkl", "torch._utils._rebuild_tensor_v2", "numpy arrays, not torch tensors")
+
+
+def test_assumed_frame_rate_is_recorded(tmp_path):
+    from terrainforge.loaders import write_unitree_csv
+    path = write_unitree_csv(tmp_path / "walk.csv", motion())
+    m = load_motion(path)
+    assert m.fps_assumed and m.source_fps == 30.0
+    assert not load_motion(path, fps=60).fps_assumed
+    write_unitree_csv(path, motion(), fps=60)
+    m = load_motion(path)
+    assert not m.fps_assumed and m.source_fps == 60.0
+    assert not load_motion(write_holosoma_npz(tmp_path / "h.npz", motion(), 30)).fps_assumed
 
 
 def test_discover_expands_libraries(tmp_path):
