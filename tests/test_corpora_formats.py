@@ -83,7 +83,7 @@ def test_layout_detection_both_orders():
 
 def test_layout_detection_ambiguous_and_neither():
     q = motion()
-    q[:, 0:3] = [0.0, 0.0, 0.0]   # root at the origin: x y z qw is unit whenever qw is (yaw only)
+    q[:, 0:3] = [0.0, 0.0, 0.0]   # root at the origin without rotation: x y z qw = 0 0 0 1 is unit too
     q[:, 3], q[:, 4:7] = 1.0, 0.0
     with pytest.raises(MotionError, match="ambiguous.*OmniRetarget.*holosoma.*--format omniretarget_npz"):
         qpos_layout(q, "amb.npz")
@@ -115,10 +115,8 @@ def test_omniretarget_file_with_object_and_forced_formats(tmp_path):
 
 def test_ambiguous_file_is_refused_until_forced(tmp_path):
     q = motion()
-    q[:, 0:3] = 0.0
-    q[:, 2] = 0.0
+    q[:, 0:3] = 0.0                      # resting at the origin without rotation: x y z qw = 0 0 0 1
     q[:, 3], q[:, 4:7] = 1.0, 0.0
-    q[:, 2] = 0.0
     path = write_holosoma_npz(tmp_path / "amb.npz", q, 30)
     with pytest.raises(MotionError, match="ambiguous"):
         detect_format(path)
