@@ -170,6 +170,15 @@ def test_joint_names_reordered_missing_extra_and_filled(tmp_path):
     expect(tmp_path / "extra.npz", "lacks", "left_hand_thumb_0_joint", fill_missing_joints=True)
 
 
+def test_beyondmimic_joint_names_reordered(tmp_path):
+    q = motion()
+    perm = np.random.default_rng(2).permutation(29)
+    np.savez(tmp_path / "bm.npz", fps=30, joint_pos=q[:, 7:][:, perm], joint_names=np.array(G1_JOINT_NAMES)[perm],
+             body_pos_w=q[:, None, 0:3], body_quat_w=q[:, None, 3:7], body_names=np.array(["pelvis"]))
+    assert detect_format(tmp_path / "bm.npz") == "beyondmimic_npz"
+    np.testing.assert_allclose(read_clip(tmp_path / "bm.npz")[0].qpos, q)
+
+
 def test_joint_axes_match_the_model(g1_model):
     import mujoco
     for i, name in enumerate(G1_JOINT_NAMES):
