@@ -67,6 +67,45 @@ def params():
     typer.echo(commands.params_toml(), nl=False)
 
 
+# -------------------------------------------------------------------------------- audit ----
+audit_app = typer.Typer(help="Human audit of the annotations: sample, previews, a local page, the report.",
+                        add_completion=False)
+terrainforge_app.add_typer(audit_app, name="audit")
+
+
+@audit_app.callback(invoke_without_command=True)
+def audit(ctx: typer.Context,
+          data: str = typer.Option("data.parquet", "--data", help="Dataset file or folder."),
+          sample: int = typer.Option(None, "--sample", help="Clips to audit, split evenly across categories (default 200)."),
+          seed: int = typer.Option(None, "--seed", help="Seed of the draw (default 0)."),
+          dir: str = typer.Option("audit", "--dir", help="Audit folder: sample, previews, verdicts, report."),
+          category: list[str] = typer.Option(None, "--category",
+                                             help="Strata (repeatable; default stairs chair box other; `none` too)."),
+          host: str = typer.Option("127.0.0.1", "--host", help="Address the page listens on."),
+          port: int = typer.Option(8765, "--port", help="Port of the page (0: any free one)."),
+          workers: int = typer.Option(None, "--workers", help="Rendering processes (default: one per core)."),
+          robot: str = typer.Option(None, "--robot", help="G1 MJCF to use instead of the mjlab asset."),
+          no_serve: bool = typer.Option(False, "--no-serve", help="Draw and render only."),
+          quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar.")):
+    """Draw a stratified sample (or resume it), render its previews and serve the audit page."""
+    ctx.obj = {"dir": dir}
+    if ctx.invoked_subcommand is not None:
+        return
+    from terrainforge.audit.run import start
+    raise typer.Exit(start(data, sample, seed, dir, tuple(category) if category else None, host, port,
+                           workers, robot, serve=not no_serve, quiet=quiet))
+
+
+@audit_app.command("report")
+def audit_report(ctx: typer.Context,
+                 dir: str = typer.Option(None, "--dir", help="Audit folder (default ./audit)."),
+                 quiet: bool = typer.Option(False, "--quiet", "-q", help="Write the files only.")):
+    """Accuracy per category with Wilson 95% intervals, beside the technical report's table; writes
+    report.md and report.csv into the audit folder."""
+    from terrainforge.audit.run import report
+    raise typer.Exit(report(dir or (ctx.obj or {}).get("dir", "audit"), quiet))
+
+
 # ---------------------------------------------------------------------------------- wbc ----
 wbc_app = typer.Typer(help="Train, evaluate and export the whole-body tracker.",
                       no_args_is_help=True, add_completion=False)
