@@ -60,20 +60,19 @@ function showClip() {
     tr.append(el("td", k), el("td", v));
     return tr;
   }));
-  const frames = $("keyframes");
+  const previews = $("previews");
   const preview = clip.preview;
   if (!preview || preview.error) {
-    frames.replaceChildren(el("div", preview ? `preview failed: ${preview.error}` : "no preview rendered for this clip",
-                              { class: "missing" }));
-    $("anim-figure").hidden = true;
+    previews.replaceChildren(el("div", preview ? `preview failed: ${preview.error}` : "no preview rendered for this clip",
+                                { class: "missing" }));
   } else {
-    frames.replaceChildren(...preview.keyframes.map((k) => {
+    const figure = (src, label, id) => {
       const fig = el("figure");
-      fig.append(el("img", null, { src: k.url, alt: k.label }), el("figcaption", k.label));
+      fig.append(el("img", null, { src: src, alt: label, ...(id ? { id: id } : {}) }), el("figcaption", label));
       return fig;
-    }));
-    $("anim-figure").hidden = false;
-    $("animation").src = preview.animation;
+    };
+    previews.replaceChildren(figure(preview.animation, "whole clip (animation)", "animation"),
+                             ...preview.keyframes.map((k) => figure(k.url, k.label)));
   }
   document.querySelectorAll("#modes input").forEach((input) => {
     input.checked = !!verdict && verdict.failure_mode === input.value;
@@ -117,8 +116,17 @@ async function judge(correct) {
     return;
   }
   state.verdicts[String(current)] = answer.saved;
-  status(`saved clip ${current + 1}: ${correct ? "correct" : "incorrect, " + modeLabel(mode)}`, "ok");
-  move(1);
+  const saved = `saved clip ${current + 1}: ${correct ? "correct" : "incorrect, " + modeLabel(mode)}`;
+  if (answer.judged >= answer.total) {
+    status(`${saved}; all ${answer.total} judged: \`terrainforge audit report\` prints the table`, "ok");
+    move(1);
+    return;
+  }
+  status(saved, "ok");
+  // on to the next clip not judged yet (skipped ones come round again at the end)
+  const next = firstUnjudged((current + 1) % state.total);
+  current = next;
+  move(0);
 }
 
 function move(step) {
