@@ -92,26 +92,51 @@ def cluster_decimate(vertices: np.ndarray, faces: np.ndarray, cell: float) -> tu
     """Vertex-clustering simplification: vertices (V, 3) merged per cubic cell of side `cell` (their
     mean), faces (F, 3) remapped, collapsed and duplicate faces dropped (orientation kept).
     Returns (V', 3) float64 and (F', 3) int32 with every vertex used."""
-    keys = np.floor(np.asarray(vertices, np.float64) / cell).astype(np.int64)
-    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    vertices = np.asarray(vertices, np.float64)
+    keys = np.floor(vertices / cell).astype(np.int64)
+    keys -= keys.min(0)
+    span = keys.max(0) + 1
+    # one integer per cell (and per face below): 1-D np.unique is ~10x faster than axis=0
+    _, inverse = np.unique((keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2], return_inverse=True)
     inverse = inverse.reshape(-1)
     counts = np.bincount(inverse)
-    merged = np.zeros((counts.size, 3))
-    np.add.at(merged, inverse, vertices)
-    merged /= counts[:, None]
+    merged = np.stack([np.bincount(inverse, weights=vertices[:, j]) for j in range(3)], 1) / counts[:, None]
     tri = inverse[np.asarray(faces)]
     tri = tri[(tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) & (tri[:, 0] != tri[:, 2])]
-    _, first = np.unique(np.sort(tri, axis=1), axis=0, return_index=True)
+    ordered = np.sort(tri, axis=1)
+    n = counts.size
+    if n < 2 ** 21:
+        _, first = np.unique((ordered[:, 0] * n + ordered[:, 1]) * n + ordered[:, 2], return_index=True)
+    else:  # the packed key would overflow int64
+        _, first = np.unique(ordered, axis=0, return_index=True)
     tri = tri[np.sort(first)]
     used, compact = np.unique(tri, return_inverse=True)
     return merged[used], compact.reshape(-1, 3).astype(np.int32)
 
 
+def _read_binary_stl(path: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """(3F, 3) corner positions and (F, 3) faces of a binary STL, or None for any other file."""
+    raw = Path(path).read_bytes()
+    if len(raw) < 84:
+        return None
+    count = int(np.frombuffer(raw, "<u4", 1, 80)[0])
+    if len(raw) != 84 + 50 * count:
+        return None
+    record = np.dtype([("normal", "<f4", 3), ("corners", "<f4", (3, 3)), ("attr", "<u2")])
+    corners = np.frombuffer(raw, record, count, 84)["corners"].reshape(-1, 3).astype(np.float64)
+    return corners, np.arange(3 * count).reshape(-1, 3)
+
+
 @lru_cache(maxsize=64)
 def _decimated_mesh(path: str, cell: float) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-    mesh = trimesh.load(path, force="mesh")
-    return cluster_decimate(mesh.vertices, mesh.faces, cell)
+    # Binary STL (the G1's meshes) is read directly: importing trimesh costs a worker ~2 s, and
+    # the clustering merges STL's repeated corners anyway.
+    mesh = _read_binary_stl(path)
+    if mesh is None:
+        import trimesh
+        loaded = trimesh.load(path, force="mesh")
+        mesh = (loaded.vertices, loaded.faces)
+    return cluster_decimate(mesh[0], mesh[1], cell)
 
 
 def _simplify_meshes(spec, cell: float) -> None:
