@@ -16,7 +16,7 @@ from terrainforge.audit.report import build_report
 from terrainforge.audit.sampling import CATEGORY_LABELS, SampleParams, draw_sample, load_sample, save_sample
 from terrainforge.audit.server import AuditServer
 from terrainforge.audit.verdicts import VerdictStore
-from test_audit_render import rendered  # noqa: F401  (the session's real previews)
+from test_audit_render import rendered_examples
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -29,9 +29,9 @@ pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason=f"no browser
 
 
 @pytest.fixture
-def audit_folder(rendered, tmp_path):  # noqa: F811
-    """An audit of the three example clips, with the session's rendered previews."""
-    folder, records, failures, _ = rendered
+def audit_folder(tmp_path):
+    """An audit of the three example clips, with the previews the render test made (or makes)."""
+    folder, records, failures, _ = rendered_examples()
     assert not failures
     sample = draw_sample(records, SampleParams(size=3, seed=0), "examples.parquet", "c" * 64)
     audit = tmp_path / "audit"
@@ -83,7 +83,12 @@ def test_judge_three_clips_in_the_browser_and_keep_them(audit_folder, tmp_path):
             page.keyboard.press("s")
             expect(page.locator("#note")).to_have_value("box 1 half a tread too far")
             page.keyboard.press("b")
+            for _ in range(3):  # the picture shows the stairs clip: most key frames, most boxes
+                if page.locator("#category").inner_text() == "Stairs / steps":
+                    break
+                page.keyboard.press("s")
             shot = os.environ.get("TERRAINFORGE_AUDIT_SCREENSHOT") or str(tmp_path / "audit-page.png")
+            page.wait_for_function("[...document.images].every((im) => im.complete && im.naturalWidth > 0)")
             page.screenshot(path=shot, full_page=True)
 
             server.stop()
@@ -91,6 +96,7 @@ def test_judge_three_clips_in_the_browser_and_keep_them(audit_folder, tmp_path):
             page.reload()
             expect(page.locator("#progress-text")).to_have_text("judged 3 / 3")
             expect(page.locator("#current-verdict")).to_have_text("judged: correct")
+            expect(page.locator("#position")).to_have_text("clip 1 of 3")
             context.close()
     finally:
         server.stop()

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import atexit
 import ctypes.util
 import json
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +23,8 @@ from terrainforge.loaders import load_motion
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples" / "motions"
 TINY = RenderParams(width=160, height=120, anim_width=96, anim_height=72, max_anim_frames=5, max_keyframes=2)
+# The browser test's screenshot for the docs wants full-size previews; the default run stays tiny.
+PREVIEW = RenderParams(max_anim_frames=40) if os.environ.get("TERRAINFORGE_AUDIT_SCREENSHOT") else TINY
 
 
 def example_records(stride: int = 5) -> list[ClipRecord]:
@@ -70,16 +76,23 @@ def test_cluster_decimate_keeps_the_surface_and_valid_faces():
     assert np.mean(np.einsum("ij,ij->i", normals, v[f].mean(1)) > 0) > 0.95
 
 
-@pytest.fixture(scope="session")
-def rendered(tmp_path_factory):
-    """The example clips rendered for real (MuJoCo EGL, spawned workers) at a tiny size."""
-    folder = tmp_path_factory.mktemp("render")
-    records = example_records()
+@lru_cache(maxsize=1)
+def rendered_examples():
+    """The example clips rendered for real (MuJoCo EGL, spawned workers), once per test process
+    (the browser test shows the same previews): (folder, records, failures, completions)."""
     from terrainforge.robot import resolve_robot_path
+    folder = Path(tempfile.mkdtemp(prefix="audit-render-"))
+    atexit.register(shutil.rmtree, folder, True)
+    records = example_records()
     done = []
-    failures = render_previews(list(enumerate(records)), folder, str(resolve_robot_path()), TINY, 2,
+    failures = render_previews(list(enumerate(records)), folder, str(resolve_robot_path()), PREVIEW, 2,
                                on_done=lambda i, status, detail: done.append((i, status)))
     return folder, records, failures, done
+
+
+@pytest.fixture
+def rendered():
+    return rendered_examples()
 
 
 def box_pixels(image: np.ndarray, category: str) -> float:
@@ -97,17 +110,17 @@ def test_previews_are_rendered_with_boxes_and_an_animation(rendered):
     for index, record in enumerate(records):
         out = folder / "previews" / f"{index:04d}"
         manifest = json.loads((out / "preview.json").read_text())
-        assert manifest["clip_id"] == record.clip_id and preview_done(folder, index, record.clip_id, TINY)
-        assert 1 <= len(manifest["keyframes"]) <= TINY.max_keyframes
+        assert manifest["clip_id"] == record.clip_id and preview_done(folder, index, record.clip_id, PREVIEW)
+        assert 1 <= len(manifest["keyframes"]) <= PREVIEW.max_keyframes
         for key in manifest["keyframes"]:
             image = np.asarray(Image.open(out / key["file"]).convert("RGB"))
-            assert image.shape == (120, 160, 3)
+            assert image.shape == (PREVIEW.height, PREVIEW.width, 3)
             focus = record.primitives[key["primitive"]]
             assert box_pixels(image, focus.category) > 0.02, (record.clip_id, key)  # the touched box is in view
             assert image.std() > 20  # not a blank frame
         gif = Image.open(out / manifest["animation"])
-        assert gif.size == (96, 72) and 2 <= gif.n_frames <= TINY.max_anim_frames
-    assert not preview_done(folder, 0, records[0].clip_id, RenderParams())  # other parameters: render again
+        assert gif.size == (PREVIEW.anim_width, PREVIEW.anim_height) and 2 <= gif.n_frames <= PREVIEW.max_anim_frames
+    assert not preview_done(folder, 0, records[0].clip_id, RenderParams(width=200))  # other parameters: render again
 
 
 @pytest.mark.skipif(ctypes.util.find_library("OSMesa") is not None, reason="OSMesa is installed here: "

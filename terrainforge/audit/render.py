@@ -19,6 +19,7 @@ import numpy as np
 from terrainforge.audit.sampling import AuditError
 
 PREVIEW_DIR = "previews"
+NEIGHBOUR_REACH = 1.2  # m from the pelvis: boxes a step or two away share a key frame's view
 PREVIEW_MANIFEST = "preview.json"
 NO_GL_HELP = ("install EGL and Mesa's GL drivers (Debian/Ubuntu: apt-get install libegl1 libgl1-mesa-dri; "
               "with an NVIDIA GPU its driver's libEGL), or set MUJOCO_GL=osmesa with libosmesa6 installed")
@@ -198,17 +199,20 @@ def _renderer(model, height: int, width: int):
 
 
 def _frame_camera(model, data, record, t: int, primitive: int | None, azimuth: float, fovy: float):
-    """Free camera framing the robot at frame `t` and the primitive it touches there."""
+    """Free camera framing the robot at frame `t`, the primitive it touches there and the boxes
+    next to the robot (a tread is judged against its neighbours)."""
     import mujoco
+
+    from terrainforge.geometry import box_corners, quat_to_matrix
     data.qpos[:] = record.qpos[t]
     mujoco.mj_kinematics(model, data)
     robot = data.xpos[1:model.nbody]
     points = [robot.min(0) - 0.15, robot.max(0) + 0.15]
-    if primitive is not None:
-        p = record.primitives[primitive]
-        from terrainforge.geometry import box_corners, quat_to_matrix
-        corners = box_corners(np.asarray(p.center), np.asarray(p.half_size), quat_to_matrix(np.asarray(p.quat)))
-        points += [corners.min(0), corners.max(0)]
+    pelvis = record.qpos[t, :2]
+    for i, p in enumerate(record.primitives):
+        if i == primitive or np.linalg.norm(np.asarray(p.center[:2]) - pelvis) < NEIGHBOUR_REACH:
+            corners = box_corners(np.asarray(p.center), np.asarray(p.half_size), quat_to_matrix(np.asarray(p.quat)))
+            points += [corners.min(0), corners.max(0)]
     lo, hi = np.min(points, 0), np.max(points, 0)
     lo[2] = min(lo[2], record.floor_z)
     cam = mujoco.MjvCamera()
@@ -289,7 +293,8 @@ def render_clip(record, robot_path: str, out_dir: str | Path, params: RenderPara
             label = f"t = {t / record.fps:.2f} s"
             if primitive is not None:
                 p = record.primitives[primitive]
-                label += f", box {primitive + 1} ({p.category}) touched by {', '.join(sorted(p.links)) or '?'}"
+                label += (f": box {primitive + 1} of {len(record.primitives)} ({p.category}, drawn solid) "
+                          f"under {', '.join(sorted(p.links)) or '?'}")
             keyframes.append({"file": name, "frame": t, "primitive": primitive, "label": label})
     finally:
         renderer.close()
