@@ -44,7 +44,7 @@ class RenderParams:
     anim_width: int = 320
     anim_height: int = 240
     anim_fps: float = 10.0
-    max_anim_frames: int = 150
+    max_anim_frames: int = 120
     max_keyframes: int = 4
     box_alpha: float = 0.45
     mesh_cell: float = 0.012
@@ -339,8 +339,11 @@ def preview_done(folder: str | Path, index: int, clip_id: str, params: RenderPar
 
 
 def _worker_init() -> None:
+    import signal
     # Each worker is one clip's renderer: software GL's own threads would only fight the others.
     os.environ.setdefault("LP_NUM_THREADS", "1")
+    # Ctrl-C is the parent's to handle (it stops the pool); workers printing tracebacks help nobody.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _render_job(record, robot_path: str, out_dir: str, params: RenderParams):
@@ -360,19 +363,19 @@ def render_previews(jobs: list[tuple[int, object]], folder: str | Path, robot_pa
     offscreen GL cannot start."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     failures: dict[int, str] = {}
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=max(1, workers), mp_context=context, initializer=_worker_init) as pool:
+    pool = ProcessPoolExecutor(max_workers=max(1, workers), mp_context=context, initializer=_worker_init)
+    try:
         futures = {pool.submit(_render_job, record, robot_path, str(preview_dir(folder, index)), params): index
                    for index, record in jobs}
         for future in as_completed(futures):
             index = futures[future]
             status, detail = future.result()
             if status == "nogl":
-                for other in futures:
-                    other.cancel()
                 raise NoGLError(detail)
             if status == "failed":
                 failures[index] = detail
@@ -383,4 +386,8 @@ def render_previews(jobs: list[tuple[int, object]], folder: str | Path, robot_pa
                 (preview_dir(folder, index) / "failed.txt").unlink(missing_ok=True)
             if on_done is not None:
                 on_done(index, status, detail)
+    except BrokenProcessPool as error:
+        raise AuditError(f"a rendering process died ({error}); run again to render the remaining clips") from None
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)  # on Ctrl-C or an error: started clips finish
     return failures

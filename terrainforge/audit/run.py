@@ -108,6 +108,9 @@ def start(data: str = "data.parquet", size: int | None = None, seed: int | None 
         server = AuditServer(path, host=host, port=port)
     except (AuditError, DatasetError, RobotModelError) as error:
         return _error(str(error))
+    except KeyboardInterrupt:
+        console.print(f"interrupted: the previews finished so far are kept in {path}; run again to go on")
+        return 130
     except OSError as error:  # the port is taken, or the folder cannot be written
         return _error(f"{host}:{port}: cannot serve the audit page ({error.strerror or error}); "
                       "choose another with --port" if error.errno in (98, 48, 10048) else str(error))
