@@ -130,6 +130,8 @@ async function judge(correct) {
 }
 
 function move(step) {
+  // a button keeping the focus would take the next Space or Enter as another verdict
+  if (document.activeElement && document.activeElement.tagName === "BUTTON") document.activeElement.blur();
   current = Math.max(0, Math.min(state.total - 1, current + step));
   showClip();
   window.scrollTo(0, 0);
