@@ -75,14 +75,14 @@ terrainforge_app.add_typer(audit_app, name="audit")
 
 @audit_app.callback(invoke_without_command=True)
 def audit(ctx: typer.Context,
-          data: str = typer.Option("data.parquet", "--data", help="Dataset file or folder."),
+          data: str = typer.Option(None, "--data", help="Dataset file or folder (default ./data.parquet)."),
           sample: int = typer.Option(None, "--sample", help="Clips to audit, split evenly across categories (default 200)."),
           seed: int = typer.Option(None, "--seed", help="Seed of the draw (default 0)."),
-          dir: str = typer.Option("audit", "--dir", help="Audit folder: sample, previews, verdicts, report."),
+          dir: str = typer.Option(None, "--dir", help="Audit folder: sample, previews, verdicts (default ./audit)."),
           category: list[str] = typer.Option(None, "--category",
                                              help="Strata (repeatable; default stairs chair box other; `none` too)."),
-          host: str = typer.Option("127.0.0.1", "--host", help="Address the page listens on."),
-          port: int = typer.Option(8765, "--port", help="Port of the page (0: any free one)."),
+          host: str = typer.Option(None, "--host", help="Address the page listens on (default 127.0.0.1)."),
+          port: int = typer.Option(None, "--port", help="Port of the page (default 8765; 0: any free one)."),
           workers: int = typer.Option(None, "--workers", help="Rendering processes (default: one per core)."),
           robot: str = typer.Option(None, "--robot", help="G1 MJCF to use instead of the mjlab asset."),
           no_serve: bool = typer.Option(False, "--no-serve", help="Draw and render only."),
@@ -103,7 +103,7 @@ def audit_report(ctx: typer.Context,
     """Accuracy per category with Wilson 95% intervals, beside the technical report's table; writes
     report.md and report.csv into the audit folder."""
     from terrainforge.audit.run import report
-    raise typer.Exit(report(dir or (ctx.obj or {}).get("dir", "audit"), quiet))
+    raise typer.Exit(report(dir or (ctx.obj or {}).get("dir"), quiet))
 
 
 # ---------------------------------------------------------------------------------- wbc ----

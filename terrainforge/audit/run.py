@@ -21,6 +21,7 @@ from terrainforge.robot import RobotModelError, resolve_robot_path
 
 EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE = 0, 1, 2
 DEFAULT_FOLDER = "audit"
+DEFAULT_DATA = "data.parquet"
 
 
 def _error(message: str) -> int:
@@ -89,12 +90,17 @@ def render_missing(folder: Path, sample, data: str, robot: str | None, params: R
     return failures
 
 
-def start(data: str = "data.parquet", size: int | None = None, seed: int | None = None,
-          folder: str = DEFAULT_FOLDER, categories: tuple[str, ...] | None = None,
-          host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, workers: int | None = None,
+def start(data: str | None = None, size: int | None = None, seed: int | None = None,
+          folder: str | None = None, categories: tuple[str, ...] | None = None,
+          host: str | None = None, port: int | None = None, workers: int | None = None,
           robot: str | None = None, serve: bool = True, quiet: bool = False,
           render_params: RenderParams | None = None) -> int:
-    """Draw (or resume) the audit in `folder`, render the previews it lacks, serve the page."""
+    """Draw (or resume) the audit in `folder`, render the previews it lacks, serve the page.
+    None takes the default: ./data.parquet, ./audit, 127.0.0.1:8765."""
+    data = DEFAULT_DATA if data is None else data
+    folder = DEFAULT_FOLDER if folder is None else folder
+    host = DEFAULT_HOST if host is None else host
+    port = DEFAULT_PORT if port is None else port
     console = Console(stderr=True, quiet=quiet)
     path = Path(folder)
     try:
@@ -138,9 +144,9 @@ def _table(title: str, header: tuple[str, ...], rows: list[tuple], numeric: set[
     return table
 
 
-def report(folder: str = DEFAULT_FOLDER, quiet: bool = False) -> int:
+def report(folder: str | None = None, quiet: bool = False) -> int:
     """Print the audit's table beside the technical report's, and write report.md and report.csv."""
-    path = Path(folder)
+    path = Path(DEFAULT_FOLDER if folder is None else folder)
     try:
         sample = load_sample(path)
     except AuditError as error:
