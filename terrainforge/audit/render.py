@@ -234,12 +234,12 @@ def _tracking_cameras(model, data, record, frames: np.ndarray, azimuth: float, f
     kernel = np.ones(k) / k
     padded = np.pad(root, ((k // 2, k - 1 - k // 2), (0, 0)), mode="edge")
     smooth = np.stack([np.convolve(padded[:, j], kernel, mode="valid") for j in range(3)], 1)
-    distance = 1.15 * 1.3 / math.sin(math.radians(fovy) / 2)
+    distance = 1.1 / math.sin(math.radians(fovy) / 2)  # a 2.2 m tall view: the robot and a step or two
     cameras = []
     for t in frames:
         cam = mujoco.MjvCamera()
         cam.type = mujoco.mjtCamera.mjCAMERA_FREE
-        cam.lookat[:] = [smooth[t, 0], smooth[t, 1], record.floor_z + 0.6]
+        cam.lookat[:] = [smooth[t, 0], smooth[t, 1], smooth[t, 2] - 0.25]  # mid-body, also up on a platform
         cam.distance = distance
         cam.azimuth = azimuth
         cam.elevation = -20.0
