@@ -387,7 +387,13 @@ def render_previews(jobs: list[tuple[int, object]], folder: str | Path, robot_pa
             if on_done is not None:
                 on_done(index, status, detail)
     except BrokenProcessPool as error:
+        pool.shutdown(wait=False, cancel_futures=True)
         raise AuditError(f"a rendering process died ({error}); run again to render the remaining clips") from None
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)  # on Ctrl-C or an error: started clips finish
+    except BaseException:
+        # Ctrl-C or no GL: stop now. A clip cut short has no preview.json, so a rerun renders it again.
+        for process in list((pool._processes or {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
     return failures
