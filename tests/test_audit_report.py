@@ -25,7 +25,8 @@ def test_wilson_interval_known_values():
     assert all(math.isnan(v) for v in wilson_interval(0, 0))
 
 
-def test_report_counts_modes_and_files(tmp_path):
+def test_report_counts_modes_and_files(tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "160")
     sample = draw_sample(corpus({"stairs": 5, "chair": 5, "box": 5, "other": 1}),
                          SampleParams(size=12, seed=1), "d.parquet", "a" * 64)
     save_sample(tmp_path, sample)
@@ -55,6 +56,10 @@ def test_report_counts_modes_and_files(tmp_path):
     assert "| Overall | 10 | 5 | 60.0 |" in md and "| Overall | 200 | 92 | --- |" in md
     assert all(f"| {c} | {n} | {p} |" in md for c, n, p, _ in PAPER_TABLE)
 
-    assert run.report(str(tmp_path), quiet=True) == 0
+    assert run.report(str(tmp_path), quiet=False) == 0
+    printed = capsys.readouterr().out
+    overall = next(line for line in printed.splitlines() if "Overall" in line)
+    assert all(f" {v} " in overall for v in ("10", "5", "60.0", "200", "92"))  # ours and the report's, one row
+    assert "Hand-retargeting" in printed
     assert (tmp_path / "report.md").read_text() == md
     assert (tmp_path / "report.csv").read_text() == to_csv(rows)

@@ -5,13 +5,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from rich.columns import Columns
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from terrainforge.audit.render import RenderParams, preview_done, render_previews
-from terrainforge.audit.report import PAPER_TABLE, REPORT_HEADER, build_report, report_cells, to_csv, to_markdown
+from terrainforge.audit.report import PAPER_TABLE, build_report, report_cells, to_csv, to_markdown
 from terrainforge.audit.sampling import (SAMPLE_FILE, AuditError, SampleParams, check_dataset, dataset_hash,
                                          draw_sample, load_sample, save_sample)
 from terrainforge.audit.server import DEFAULT_HOST, DEFAULT_PORT, AuditServer
@@ -156,12 +155,15 @@ def report(folder: str | None = None, quiet: bool = False) -> int:
     (path / "report.md").write_text(to_markdown(rows, sample))
     (path / "report.csv").write_text(to_csv(rows))
     if not quiet:
-        ours = _table(f"this audit: {sample.dataset}", REPORT_HEADER, report_cells(rows), {1, 2, 3, 4})
-        paper = _table("the technical report (Bones-Seed)",
-                       ("Terrain category", "# sampled", "Correct (%)", "Dominant failure mode"),
-                       list(PAPER_TABLE), {1, 2})
+        # the report's figures in the same rows, so that each category reads across at any width
+        paper = {c: (str(n), str(p), m) for c, n, p, m in PAPER_TABLE}
+        cells = [own + paper.get(own[0], ("---", "---", "---")) for own in report_cells(rows)]
+        header = ("category", "sampled", "judged", "correct %", "Wilson 95%", "dominant failure",
+                  "report n", "report %", "report's dominant failure")  # short: the terminal is narrow
+        table = _table(f"audit of {sample.dataset} beside the technical report's (Bones-Seed)", header, cells,
+                       {1, 2, 3, 4, 6, 7})
         console = Console()
-        console.print(Columns([ours, paper], padding=(0, 4)))
+        console.print(table)
         console.print(f"wrote {path / 'report.md'} and {path / 'report.csv'} "
                       f"({len(verdicts)} of {len(sample.clips)} judged)", highlight=False)
     return EXIT_OK
