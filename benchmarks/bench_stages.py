@@ -23,11 +23,11 @@ import time
 
 # (module, attribute, label); an attribute missing from the checkout is skipped
 STAGES = (
-    ("terrainforge.synth.families", "Family.generate", "generate (IK, checks)"),
+    ("terrainforge.synth.families.core", "Family.generate", "generate (IK, checks)"),
     ("terrainforge.bench.scenes", "ScriptedFamily.generate", "generate (IK, checks)"),
     ("terrainforge.bench.scenes", "ExampleFamily.generate", "generate (IK, checks)"),
     ("terrainforge.synth.ik", "G1IK._solve", "  IK"),
-    ("terrainforge.synth.families", "check_clip", "  check_clip"),
+    ("terrainforge.synth.families.core", "check_clip", "  check_clip"),
     ("terrainforge.synth.check", "scene_model", "  scene model compiles"),
     ("terrainforge.bench.evaluate", "replay", "replay"),
     ("terrainforge.bench.evaluate", "annotate_replay", "annotation pipeline"),
