@@ -52,12 +52,14 @@ def bench(out: str = typer.Option("bench", "--out", "-o", help="Folder for repor
           no_real: bool = typer.Option(False, "--no-real", help="Skip the real flat clips."),
           no_plots: bool = typer.Option(False, "--no-plots", help="Skip the PNG plots."),
           workers: int = typer.Option(None, "--workers", help="Worker processes (default min(2, cores))."),
+          artefacts: str = typer.Option("both", "--artefacts",
+                                        help="Scene instances clean (off), with real-motion artefacts (on) or both."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table.")):
     """Annotation accuracy against ground truth: ours vs a 2.5D height-field baseline."""
     from terrainforge.bench.run import BenchConfig, run_bench
     run_bench(BenchConfig(out=out, quick=quick, seed=seed, instances=instances,
                           families=tuple(family) if family else None, real=not no_real,
-                          plots=not no_plots, workers=workers, quiet=quiet))
+                          plots=not no_plots, workers=workers, quiet=quiet, artefacts=artefacts))
 
 
 @terrainforge_app.command()

@@ -65,12 +65,16 @@ def _penetrations(qpos, surfaces: dict, robot, stride) -> dict[str, dict]:
 
 def evaluate_scene(motion: Motion, terrain, model, params: PipelineParams = PipelineParams(),
                    bparams: BaselineParams = BaselineParams(), robot: str | None = None,
-                   pen_stride: int = 1, keep_rasters: bool = False):
-    """(result dict, Rasters or None) of one synthetic clip against its ground truth."""
+                   pen_stride: int = 1, keep_rasters: bool = False, truth_motion: Motion | None = None):
+    """(result dict, Rasters or None) of one synthetic clip against its ground truth.
+
+    `truth_motion`: the clean clip the ground-truth contact points are taken from when `motion`
+    carries artefacts (its soles float or sink centimetres off the true tops)."""
     rep, ann, surfaces = reconstruct(motion, model, params, bparams)
     from terrainforge.bench.scenes import scored_terrain
     truth = BoxSurface.from_terrain(scored_terrain(terrain))
-    points = truth_contact_points(rep, terrain)
+    truth_rep = rep if truth_motion is None else replay(truth_motion, model, params.replay)
+    points = truth_contact_points(truth_rep, terrain)
     grid = metric_grid(truth.bounds(), *(s.bounds() for s in surfaces.values()), limit=_limit(motion.qpos))
     heights = {"truth": truth.heights(grid), **{name: s.heights(grid) for name, s in surfaces.items()}}
     top = max([truth.top()] + [float(np.max(heights[name])) for name in surfaces])

@@ -38,6 +38,29 @@ MAX_ATTEMPTS = 8      # under_table rejects about half its seeds; 8 tries leave 
 WORKER_ENV = {"MALLOC_MMAP_THRESHOLD_": str(1 << 30), "MALLOC_TRIM_THRESHOLD_": str(1 << 32),
               "NUMPY_MADVISE_HUGEPAGE": "0"}
 
+# ---- real-motion artefacts (terrainforge.synth.artefacts): family "<name>+art" is <name> with them
+ARTEFACT_MODES = ("off", "on", "both")
+ART = "+art"
+
+
+def family_variants(names: list[str], mode: str) -> list[str]:
+    """The scene families a run scores: each name clean, with artefacts (`name+art`), or both."""
+    return [n + suffix for n in names for suffix in {"off": ("",), "on": (ART,), "both": ("", ART)}[mode]]
+
+
+def generate_instance(fam, family: str, s: int):
+    """(motion, terrain, clean motion or None) of instance seed `s`; with the `+art` suffix the
+    clean clip gets the artefacts its own seeded draw of `ArtefactParams` gives."""
+    import zlib
+    motion, terrain = fam.generate(s)
+    if not family.endswith(ART):
+        return motion, terrain, None
+    from terrainforge.synth.artefacts import ArtefactParams, apply_artefacts
+    rng = np.random.default_rng([int(s), zlib.crc32(b"artefacts")])
+    params = ArtefactParams.sample(rng, terrain.meta.get("category", ""))
+    return apply_artefacts(motion, terrain, params, rng)
+
+
 CONSOLE_SKIP = ("p2", "r2")   # in report.md / .json, not in the terminal table
 # metric key, label, unit scale, higher is better
 COLUMNS = (("h_err_mean", "h err mean cm", 100, False), ("h_err_p95", "h err P95 cm", 100, False),
@@ -62,6 +85,11 @@ class BenchConfig:
     quiet: bool = False
     pen_stride: int = 1
     baseline: BaselineParams = field(default_factory=BaselineParams)
+    artefacts: str = "both"      # scene instances: "off" clean, "on" with real-motion artefacts, "both"
+
+    def __post_init__(self):
+        if self.artefacts not in ARTEFACT_MODES:
+            raise ValueError(f"artefacts must be one of {', '.join(ARTEFACT_MODES)}, got {self.artefacts!r}")
 
     def num_instances(self) -> int:
         return self.instances if self.instances is not None else (QUICK_INSTANCES if self.quick else FULL_INSTANCES)
@@ -83,19 +111,19 @@ def _scene_task(family: str, index: int, seed: int, pen_stride: int, bparams: Ba
                 keep_rasters: bool = False):
     from terrainforge.bench.evaluate import evaluate_scene
     from terrainforge.bench.scenes import ExampleFamily, SceneError, families, instance_seed, synth_errors
-    fam = ExampleFamily() if family == "examples" else families()[family]
+    fam = ExampleFamily() if family == "examples" else families()[family.removesuffix(ART)]
     errors = synth_errors()
     start = time.perf_counter()
     reasons = []
     for attempt in range(1 if family == "examples" else MAX_ATTEMPTS):
         s = index if family == "examples" else instance_seed(seed, family, index, attempt)
         try:
-            motion, terrain = fam.generate(s)
+            motion, terrain, clean = generate_instance(fam, family, s)
         except errors as error:
             reasons.append(f"seed {s}: {str(error).splitlines()[0] if str(error) else type(error).__name__}")
             continue
         result, rasters = evaluate_scene(motion, terrain, _model(), PipelineParams(), bparams,
-                                         pen_stride=pen_stride, keep_rasters=keep_rasters)
+                                         pen_stride=pen_stride, keep_rasters=keep_rasters, truth_motion=clean)
         result.update(family=family, index=index, seed=int(s), attempts=attempt + 1)
         return result, rasters, time.perf_counter() - start
     return {"family": family, "index": index, "failed": "; ".join(reasons)}, None, time.perf_counter() - start
@@ -210,12 +238,12 @@ def real_clips(config: BenchConfig) -> list[str]:
 
 def tasks_of(config: BenchConfig) -> list[tuple[str, tuple]]:
     from terrainforge.bench.scenes import ExampleFamily, families
-    names = list(config.families) if config.families else sorted(families())
+    names = family_variants(list(config.families) if config.families else sorted(families()), config.artefacts)
     n = config.num_instances()
     # with plots, every instance brings its rasters back: the worst cases are drawn from them
     scene = (config.seed, config.pen_stride, config.baseline, config.plots)
     tasks = [("scene", (f, i, *scene)) for f in names for i in range(n)]
-    if config.examples and not config.families:
+    if config.examples and not config.families and config.artefacts != "on":
         count = min(n, len(ExampleFamily().clips()))
         tasks += [("scene", ("examples", i, *scene)) for i in range(count)]
     tasks += [("flat", (c, config.baseline)) for c in real_clips(config)]
@@ -364,8 +392,10 @@ def build_report(config: BenchConfig, scenes: list[dict], flats: list[dict]) -> 
         if rows:
             summary[family] = {"instances": len(rows), **aggregate(rows)}
     synthetic = [r for r in ok if r["family"] != "examples"] or ok
-    if synthetic:
-        summary["overall"] = {"instances": len(synthetic), **aggregate(synthetic)}
+    for label, rows in (("overall", [r for r in synthetic if not r["family"].endswith(ART)]),
+                        ("overall" + ART, [r for r in synthetic if r["family"].endswith(ART)])):
+        if rows:
+            summary[label] = {"instances": len(rows), **aggregate(rows)}
     flat_summary = {}
     if flats:
         for method in METHODS:
@@ -454,6 +484,7 @@ def write_report(report: dict, out: Path) -> None:
              f"({'quick' if report['config']['quick'] else 'full'} suite). `ours`: the annotation pipeline's "
              "boxes; `baseline`: 2.5D height field (plateaus, merging, carving) on the detected contacts "
              "above the floor; `baseline_sup`: the same height field on our filtered supports (reference). "
+             "Rows `<family>+art`: the same instances with real-motion artefacts (terrainforge.synth.artefacts; `overall+art` pools them). "
              "Metric definitions: docs/bench.md.", "",
              "| " + " | ".join(["family", "method", "n"] + [label for _, label, _, _ in COLUMNS]) + " |",
              "|" + "---|" * (3 + len(COLUMNS))]
