@@ -15,7 +15,7 @@ each of the ways below. Each artefact is a small pure function of its inputs and
 | offset growing with height | `stance_displacement` | `height_scale` 0-0.1 | the human's and the G1's proportions differ, so a raised stance is off by a share of its height (CRISP stair_61: 3-7 cm on treads 0.4-0.8 m up) |
 | height drift in a stance | `stance_displacement` | `drift` 0.01-0.03 m | the retargeted ankle height follows the human's rolling foot (heel-to-toe) |
 | foot skate | `stance_displacement` | `skate` 0.01-0.03 m | retargeting keeps the human's foot path, not a fixed contact point |
-| smooth landing | `glide_landings` | `glide` 0.1-0.3 s | real feet glide onto a tread; the planner's sharp deceleration spike is absent |
+| smooth landing | `glide_landings` | `glide` 0-0.3 s (max; each landing draws U(0, glide)) | real feet often glide onto a tread; the planner's landings all end in one sharp deceleration |
 | mocap jitter | `jitter` | `jitter` 0-4 mm, `joint_jitter` 0-0.01 rad | marker noise that the retargeter passes on |
 | source frame rate | `through_loader` | `fps` 30 / 50 / 60 / 120 | clips arrive at their capture rate and are resampled to 50 fps by the loader |
 | start on a tread | `start_on_support` | on / off | real stair clips begin on the first tread: the floor is never touched |
@@ -83,11 +83,11 @@ class ArtefactParams:
     def sample(cls, rng: np.random.Generator, category: str = "") -> "ArtefactParams":
         """One clip's artefacts: magnitudes over their real ranges, a random source rate, and
         (half the stair clips) a start on the first tread, (half the clips) an end on a support."""
-        return cls(offset=float(rng.uniform(0.03, 0.05)), offset_min=0.0, sink_share=float(rng.uniform(0.1, 0.5)),
+        return cls(offset=float(rng.uniform(0.02, 0.04)), offset_min=0.0, sink_share=float(rng.uniform(0.0, 0.3)),
                    height_scale=float(rng.uniform(0.0, 0.1)),
                    drift=float(rng.uniform(0.01, 0.03)), skate=float(rng.uniform(0.015, 0.03)),
-                   glide=float(rng.uniform(0.1, 0.3)), jitter=float(rng.uniform(0.0, 0.004)),
-                   joint_jitter=float(rng.uniform(0.0, 0.01)), fps=float(rng.choice(SOURCE_FPS)),
+                   glide=float(rng.uniform(0.1, 0.3)), jitter=float(rng.uniform(0.0, 0.002)),
+                   joint_jitter=float(rng.uniform(0.0, 0.003)), fps=float(rng.choice(SOURCE_FPS)),
                    start_on_support=bool(category == "stairs" and rng.random() < 0.5),
                    end_on_support=bool(rng.random() < 0.5), end_after=float(rng.uniform(0.2, 0.8)))
 
@@ -175,24 +175,28 @@ def stance_displacement(spans: list[list[tuple[int, int]]], num_frames: int, rng
 
 
 def glide_landings(soles: np.ndarray, spans: list[list[tuple[int, int]]], glide: float = 0.2,
-                   lead: float = 0.12, fps: float = FPS) -> np.ndarray:
+                   lead: float = 0.12, fps: float = FPS, rng: np.random.Generator | None = None) -> np.ndarray:
     """Displacement (T, 2, 3) that turns each landing into a glide.
 
     The sole's path over the `lead` seconds before touchdown is re-timed to last `lead + glide`
     seconds, with a time warp whose rate starts at 1 (continuous with the swing) and eases to 0
     as (1 - u)^(n - 1): the foot arrives at the same place, slower, with no deceleration spike,
-    `glide` seconds into the scripted stance. Stances that start the clip are left alone."""
+    `glide` seconds into the scripted stance. With `rng` each landing draws its own glide
+    U(0, glide) (real landings range from sharp to gliding). Stances that start the clip are
+    left alone."""
     T = len(soles)
     disp = np.zeros((T, 2, 3))
     if glide <= 0:
         return disp
-    na, nb = int(round(lead * fps)), int(round(glide * fps))
-    n = (na + nb) / na
+    na = int(round(lead * fps))
     for k, foot_spans_ in enumerate(spans):
         for a, b in foot_spans_:
             t0 = a - na
-            if t0 <= 0:
+            g = glide if rng is None else float(rng.uniform(0.0, glide))
+            nb = int(round(g * fps))
+            if t0 <= 0 or nb == 0:
                 continue
+            n = (na + nb) / na
             end = min(a + nb, b)
             t = np.arange(t0, end + 1)
             u = (t - t0) / (na + nb)
@@ -357,7 +361,7 @@ def apply_artefacts(motion, terrain, params: ArtefactParams, rng: np.random.Gene
     heights = span_heights(meta.get("contacts", []), spans, terrain)
     disp, drawn = stance_displacement(spans, len(qpos), rng, params.offset, params.offset_min, params.sink_share,
                                       params.drift, params.skate, heights, params.height_scale)
-    disp += glide_landings(soles(qpos), spans, params.glide)
+    disp += glide_landings(soles(qpos), spans, params.glide, rng=rng)
     moved = realize_feet(qpos, disp, spans)
     loaded = through_loader(moved, params.fps, rng, params.jitter, params.joint_jitter)
     achieved = soles(moved) - soles(qpos)

@@ -11,8 +11,9 @@ clip at 50 fps:
   (largest horizontal distance from the stance's first position), offset (sole height minus the
   true top under it, when the surface is known);
 - landing figures: peak deceleration of the sole speed over the `LANDING_WINDOW` (0.2 s) before
-  a stance starts (the planner's landings decelerate sharply, real feet glide), and the sole speed
-  0.1 s before the stance;
+  a stance starts, the peak upward acceleration of the sole height over that window (the normal
+  deceleration a contact detector looks for: the planner's landings have a sharp one, real feet
+  glide), and the sole speed 0.1 s before the stance;
 - jitter: RMS of the sole height minus its 9-frame quadratic Savitzky-Golay smoothing, during
   stances (marker noise after retargeting);
 - cadence: distinct support levels stood on per second while climbing (first landing on the
@@ -84,7 +85,9 @@ def clip_statistics(qpos: np.ndarray, fps: float, supports: list[dict] | None = 
     speed = np.linalg.norm(vel, axis=-1)
     dspeed = np.gradient(speed, 1 / fps, axis=0)
     smooth = savgol_filter(soles[..., 2], 9, 2, axis=0)
+    accel_z = savgol_filter(soles[..., 2], 7, 2, deriv=2, delta=1 / fps, axis=0)
     dur, drift, skate, offset, decel, pre_speed, jitter, levels = [], [], [], [], [], [], [], []
+    vdecel = []
     w = int(round(LANDING_WINDOW * fps))
     for s in sts:
         p = soles[s.first:s.last + 1, s.foot]
@@ -98,8 +101,9 @@ def clip_statistics(qpos: np.ndarray, fps: float, supports: list[dict] | None = 
             levels.append((s.first, float(np.median(top))))
         if s.first >= w:
             decel.append(float(-dspeed[s.first - w:s.first + 1, s.foot].min()))
+            vdecel.append(float(accel_z[s.first - w:s.first + 1, s.foot].max()))
             pre_speed.append(float(speed[s.first - int(round(0.1 * fps)), s.foot]))
-    out = {"stance_s": dur, "drift": drift, "skate": skate, "offset": offset, "landing_decel": decel,
+    out = {"stance_s": dur, "drift": drift, "skate": skate, "offset": offset, "landing_decel": decel, "landing_vdecel": vdecel,
            "pre_landing_speed": pre_speed, "jitter_rms": float(np.sqrt(np.mean(np.square(jitter)))) if jitter else float("nan"),
            "cadence": _cadence(levels, floor_z, fps), "min_sole": float(soles[..., 2].min() - floor_z)}
     return out
@@ -134,12 +138,13 @@ def summarize(per_clip: list[dict]) -> dict[str, float]:
     def q(a, p):
         return float(np.percentile(a, p)) if len(a) else float("nan")
     dur, drift, skate, off = pool("stance_s"), pool("drift"), pool("skate"), pool("offset")
-    dec, pre = pool("landing_decel"), pool("pre_landing_speed")
+    dec, pre, vdec = pool("landing_decel"), pool("pre_landing_speed"), pool("landing_vdecel")
     cad = np.array([c["cadence"] for c in per_clip], float)
     return {"stances": int(len(dur)), "stance_s_p50": q(dur, 50), "drift_p50": q(drift, 50), "drift_p90": q(drift, 90),
             "skate_p50": q(skate, 50), "skate_p90": q(skate, 90),
             "abs_offset_p50": q(np.abs(off), 50), "abs_offset_p90": q(np.abs(off), 90),
             "offset_p10": q(off, 10), "offset_p90": q(off, 90),
-            "landing_decel_p50": q(dec, 50), "landing_decel_p90": q(dec, 90), "pre_landing_speed_p50": q(pre, 50),
+            "landing_decel_p50": q(dec, 50), "landing_decel_p90": q(dec, 90),
+            "landing_vdecel_p50": q(vdec, 50), "landing_vdecel_p90": q(vdec, 90), "pre_landing_speed_p50": q(pre, 50),
             "jitter_rms": float(np.nanmedian([c["jitter_rms"] for c in per_clip])),
             "cadence": float(np.nanmedian(cad)) if np.isfinite(cad).any() else float("nan")}
