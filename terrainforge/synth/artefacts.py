@@ -175,32 +175,31 @@ def stance_displacement(spans: list[list[tuple[int, int]]], num_frames: int, rng
 
 
 def glide_landings(soles: np.ndarray, spans: list[list[tuple[int, int]]], glide: float = 0.2,
-                   lead: float = 0.12, fps: float = FPS, rng: np.random.Generator | None = None) -> np.ndarray:
+                   fps: float = FPS, rng: np.random.Generator | None = None) -> np.ndarray:
     """Displacement (T, 2, 3) that turns each landing into a glide.
 
-    The sole's path over the `lead` seconds before touchdown is re-timed to last `lead + glide`
-    seconds, with a time warp whose rate starts at 1 (continuous with the swing) and eases to 0
-    as (1 - u)^(n - 1): the foot arrives at the same place, slower, with no deceleration spike,
-    `glide` seconds into the scripted stance. With `rng` each landing draws its own glide
+    The sole's path over the `glide` seconds before touchdown is re-timed to last twice as long,
+    with a time warp whose rate falls linearly from 1 (continuous with the swing) to 0: the foot
+    follows the same path (never below it, so never below the top it lands on) and arrives at
+    the same place `glide` seconds into the scripted stance, its speed fading over 2 `glide`
+    instead of ending in the planner's sharp deceleration. With `rng` each landing draws its own glide
     U(0, glide) (real landings range from sharp to gliding). Stances that start the clip are
     left alone."""
     T = len(soles)
     disp = np.zeros((T, 2, 3))
     if glide <= 0:
         return disp
-    na = int(round(lead * fps))
     for k, foot_spans_ in enumerate(spans):
         for a, b in foot_spans_:
-            t0 = a - na
             g = glide if rng is None else float(rng.uniform(0.0, glide))
-            nb = int(round(g * fps))
-            if t0 <= 0 or nb == 0:
+            n = int(round(g * fps))
+            t0 = a - n
+            if t0 <= 0 or n == 0:
                 continue
-            n = (na + nb) / na
-            end = min(a + nb, b)
+            end = min(a + n, b)
             t = np.arange(t0, end + 1)
-            u = (t - t0) / (na + nb)
-            s = t0 + na * (1 - (1 - u) ** n)            # warped source frame, t0 .. a
+            u = (t - t0) / (2 * n)
+            s = t0 + n * (1 - (1 - u) ** 2)            # warped source frame, t0 .. a; rate 1 - u
             i0 = np.clip(np.floor(s).astype(int), 0, T - 2)
             frac = (s - i0)[:, None]
             warped = soles[i0, k] * (1 - frac) + soles[i0 + 1, k] * frac
@@ -311,17 +310,21 @@ def _shift_meta(meta: dict, start: int, end: int) -> dict:
 
 
 def start_on_support(contacts: list[dict], num_frames: int) -> int | None:
-    """First frame after the feet's last floor contact when every later foot contact is on a
-    raised support (so from there the floor is never touched); None when the clip returns to
-    the floor or never leaves it."""
-    floor_end = [int(c["last_frame"]) for c in contacts if c.get("link") in FEET and c.get("support") == "floor"]
-    if not floor_end:
+    """The frame the last foot to leave the floor lands on a raised support, when every later
+    foot contact is raised (from there on the floor is never touched, and no sole is still
+    lifting off it); None when the clip returns to the floor or never leaves it."""
+    feet = [c for c in contacts if c.get("link") in FEET]
+    floor = [c for c in feet if c.get("support") == "floor"]
+    if not floor:
         return None
-    start = max(floor_end) + 1
-    raised = [c for c in contacts if c.get("link") in FEET and c.get("support") != "floor"]
-    if start >= num_frames or not any(int(c["last_frame"]) >= start for c in raised):
+    last = max(floor, key=lambda c: int(c["last_frame"]))
+    end = int(last["last_frame"])
+    if any(int(c["first_frame"]) > end for c in floor):
         return None
-    return start
+    landing = [int(c["first_frame"]) for c in feet if c["link"] == last["link"] and int(c["first_frame"]) > end]
+    if not landing or min(landing) >= num_frames - 1:
+        return None
+    return min(landing)
 
 
 def end_on_support(contacts: list[dict], num_frames: int, after: float, fps: float = FPS) -> int | None:
