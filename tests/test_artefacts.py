@@ -241,3 +241,29 @@ def test_apply_artefacts_starts_on_a_tread_and_keeps_a_clean_reference(stairs):
     last = max(c["last_frame"] for c in tart.meta["contacts"])
     assert last == clean.num_frames - 1                                      # a contact lasts to the last frame
     assert info["stances"] and all(abs(s["offset"]) <= 0.05 + 0.1 * 1.2 for s in info["stances"])
+
+
+def test_a_seat_clip_can_end_seated():
+    from terrainforge.synth.families import FAMILIES, SynthError
+    for seed in range(10):
+        try:
+            motion, terrain = FAMILIES["seat"].generate(seed)
+            break
+        except SynthError:
+            continue
+    params = ArtefactParams(end_on_support=True, end_after=0.3, offset=0.0, drift=0.0, skate=0.0, glide=0.0,
+                            jitter=0.0, joint_jitter=0.0, fps=50.0)
+    art, tart, clean = apply_artefacts(motion, terrain, params, np.random.default_rng(0))
+    sit = terrain.meta["seated_frames"][0]
+    assert clean.num_frames == sit + 15 + 1 and art.num_frames == clean.num_frames
+    hips = [c for c in tart.meta["contacts"] if c["link"].endswith(("_hip", "_thigh"))]
+    assert hips and all(c["last_frame"] == clean.num_frames - 1 for c in hips)
+    assert np.allclose(art.qpos, clean.qpos, atol=1e-6)       # all other artefacts off: the cut only
+
+
+def test_bench_runs_each_family_clean_with_artefacts_or_both():
+    from terrainforge.bench.run import BenchConfig, family_variants
+    assert family_variants(["box", "seat"], "both") == ["box", "box+art", "seat", "seat+art"]
+    assert family_variants(["box"], "on") == ["box+art"] and family_variants(["box"], "off") == ["box"]
+    with pytest.raises(ValueError, match="artefacts"):
+        BenchConfig(artefacts="maybe")

@@ -235,6 +235,8 @@ def realize_feet(qpos: np.ndarray, disp: np.ndarray, spans: list[list[tuple[int,
     displacement) where a leg cannot reach."""
     from terrainforge.synth.ik import SOLE_OFFSET, IKTarget
     qpos = np.asarray(qpos, float)
+    if not np.any(disp):
+        return qpos.copy()
     T = len(qpos)
     ik = _ik()
     stance = np.zeros((T, 2))
