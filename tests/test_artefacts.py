@@ -267,3 +267,19 @@ def test_bench_runs_each_family_clean_with_artefacts_or_both():
     assert family_variants(["box"], "on") == ["box+art"] and family_variants(["box"], "off") == ["box"]
     with pytest.raises(ValueError, match="artefacts"):
         BenchConfig(artefacts="maybe")
+
+
+@pytest.mark.slow
+def test_bench_scores_a_family_with_artefacts_end_to_end(tmp_path):
+    import json
+
+    from typer.testing import CliRunner
+
+    from cli import terrainforge_app
+    args = ["bench", "--instances", "1", "--family", "step_up_box", "--no-real", "--workers", "1", "--seed", "3",
+            "--quiet", "--no-plots", "--artefacts", "on", "--out", str(tmp_path)]
+    assert CliRunner().invoke(terrainforge_app, args, catch_exceptions=False).exit_code == 0
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert set(report["summary"]) == {"step_up_box+art", "overall+art"}
+    (inst,) = report["instances"]
+    assert inst["artefacts"]["fps"] in (30.0, 50.0, 60.0, 120.0) and inst["true_points"] > 0

@@ -279,7 +279,7 @@ def test_validation_columns_round_trip():
 def test_bench_quick_one_family_end_to_end(tmp_path):
     runner = CliRunner()
     args = ["bench", "--quick", "--instances", "1", "--family", "step_up_box", "--no-real", "--workers", "1",
-            "--seed", "3", "--quiet"]
+            "--seed", "3", "--quiet", "--artefacts", "off"]
     result = runner.invoke(terrainforge_app, args + ["--out", str(tmp_path / "a")], catch_exceptions=False)
     assert result.exit_code == 0
     report = json.loads((tmp_path / "a" / "report.json").read_text())

@@ -125,6 +125,8 @@ def _scene_task(family: str, index: int, seed: int, pen_stride: int, bparams: Ba
         result, rasters = evaluate_scene(motion, terrain, _model(), PipelineParams(), bparams,
                                          pen_stride=pen_stride, keep_rasters=keep_rasters, truth_motion=clean)
         result.update(family=family, index=index, seed=int(s), attempts=attempt + 1)
+        if clean is not None:      # what the artefacts were (their per-stance draws stay in the terrain meta)
+            result["artefacts"] = {k: v for k, v in terrain.meta["artefacts"].items() if k != "stances"}
         return result, rasters, time.perf_counter() - start
     return {"family": family, "index": index, "failed": "; ".join(reasons)}, None, time.perf_counter() - start
 
