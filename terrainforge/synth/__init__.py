@@ -5,7 +5,9 @@
 `plan`     a timeline of foot / pelvis targets (steps, weight shifts, holds).
 `motions`  the scripted families (`step_up_box`, `climb_stairs`, `sit_on_seat`).
 `check`    robot-terrain penetration, sole-on-support and joint-limit checks.
-`families` randomized, seeded benchmark families: `FAMILIES[name].generate(seed)`.
+`families` randomized, seeded benchmark families, one module each: `FAMILIES[name].generate(seed)`.
+`artefacts` real-motion artefacts on a clean clip (sole offsets, skate, glides, jitter, fps, cuts).
+`stats`    foot-contact statistics, the same on real and synthetic clips.
 """
 
 from terrainforge.synth.terrain import Box, Terrain
