@@ -38,6 +38,7 @@ from terrainforge.synth.plan import FPS
 
 FEET = ("left_foot", "right_foot")
 SOURCE_FPS = (30.0, 50.0, 60.0, 120.0)
+MIN_FRAMES = 50       # frames (1 s) a cut clip keeps at least
 # meta keys that hold frame indices (shifted / clipped by the truncations)
 FRAME_KEYS = ("seated_frames", "lying_frames", "reclined_frames")
 
@@ -359,6 +360,8 @@ def apply_artefacts(motion, terrain, params: ArtefactParams, rng: np.random.Gene
         start = start_on_support(meta.get("contacts", []), T) or 0
     if params.end_on_support:
         end = end_on_support(meta.get("contacts", []), T, params.end_after) or T
+        if end - start < MIN_FRAMES:       # a cut that leaves almost nothing is not made
+            end = T
     if start or end < T:
         qpos = qpos[start:end]
         meta = _shift_meta(meta, start, end)
