@@ -290,6 +290,23 @@ def _seated_height(terrain: Terrain, xy, rpy, feet, yaw, posture, sink: float, z
     return z
 
 
+SEATED_LINKS = ("left_hip", "right_hip", "left_thigh", "right_thigh")   # what rests on a seat: its contact spans
+
+
+def rise_and_stand(tl: Timeline, rng, via, lean: float, stand_xy, stand_z: float, half: float, t_sit: float,
+                   final_hold: float = 1.3) -> float:
+    """Stand up from the seated pose: lean forward to the pelvis point `via`, rise to the standing
+    pelvis over `half` seconds, hold. The seated links' spans on box 0 run from `t_sit` to the
+    rise. Returns the rise time."""
+    t_rise = tl.t
+    tl.pelvis_to(via, [0.0, lean, 0.0], _jit(rng, 0.8))
+    tl.pelvis_to([stand_xy[0], 0.0, stand_z], [0.0, tl.lean, 0.0], half)
+    tl.hold(_jit(rng, final_hold))
+    for link in SEATED_LINKS:
+        tl.add_contact(link, 0, t_sit, t_rise)
+    return t_rise
+
+
 def sit_on_seat(params: SitOnSeatParams | None = None, rng=None) -> tuple[np.ndarray, Terrain]:
     p = params or SitOnSeatParams()
     rng = _rng(rng)
@@ -315,12 +332,7 @@ def sit_on_seat(params: SitOnSeatParams | None = None, rng=None) -> tuple[np.nda
     tl.pelvis_to([x_seat, 0.0, z_seat], seated_rpy, _jit(rng, 0.7), land=True)
     t_sit = tl.t
     tl.hold(_jit(rng, p.seated, 0.05))
-    t_rise = tl.t
-    tl.pelvis_to(via, [0.0, p.lean, 0.0], _jit(rng, 0.8))
-    tl.pelvis_to([stand_xy[0], 0.0, stand_z], [0.0, tl.lean, 0.0], half)
-    tl.hold(_jit(rng, 1.3))
-    for link in ("left_hip", "right_hip", "left_thigh", "right_thigh"):
-        tl.add_contact(link, 0, t_sit, t_rise)
+    t_rise = rise_and_stand(tl, rng, via, p.lean, stand_xy, stand_z, half, t_sit)
     plan = tl.build()
     qpos = solve_plan(plan, posture=posture)
     terrain = _terrain_with_meta([seat], "sit_on_seat", p, tl, plan)

@@ -24,6 +24,7 @@ from terrainforge.synth.motions import (
     _arms_forward_posture,
     _ik,
     _jit,
+    rise_and_stand,
 )
 from terrainforge.synth.plan import Timeline
 from terrainforge.synth.terrain import Box, Terrain
@@ -114,12 +115,7 @@ def _lie_platform_scene(p: LiePlatformParams, rng) -> Scene:
     t_off = tl.t
     tl.pelvis_to([x_seat, 0.0, z_seat], [0.0, 0.0, 0.0], t_back - t_lean)
     tl.hold(_jit(rng, 0.4))
-    t_rise = tl.t
-    tl.pelvis_to(via, [0.0, sp.lean, 0.0], _jit(rng, 0.8))
-    tl.pelvis_to([stand_xy[0], 0.0, stand_z], [0.0, tl.lean, 0.0], half)
-    tl.hold(_jit(rng, 1.2))
-    for link in ("left_hip", "right_hip", "left_thigh", "right_thigh"):
-        tl.add_contact(link, 0, t_sit, t_rise)
+    t_rise = rise_and_stand(tl, rng, via, sp.lean, stand_xy, stand_z, half, t_sit, 1.2)
     plan = tl.build()
     _land_segment(plan, t_lean, t_back)
     for t0, t1 in ((t_lean, t_back), (t_off, t_off + (t_back - t_lean))):

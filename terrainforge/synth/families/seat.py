@@ -13,6 +13,7 @@ from terrainforge.synth.motions import (
     SynthError,
     _arms_forward_posture,
     _jit,
+    rise_and_stand,
 )
 from terrainforge.synth.plan import Timeline
 from terrainforge.synth.terrain import Box, Terrain
@@ -88,12 +89,7 @@ def _seat_backrest_scene(p: SeatParams, rng) -> Scene:
     t_off = tl.t
     tl.pelvis_to([x_seat, 0.0, z_seat], [0.0, 0.0, 0.0], _jit(rng, 0.8))
     tl.hold(_jit(rng, 0.4))
-    t_rise = tl.t
-    tl.pelvis_to(via, [0.0, sp.lean, 0.0], _jit(rng, 0.8))
-    tl.pelvis_to([stand_xy[0], 0.0, stand_z], [0.0, tl.lean, 0.0], half)
-    tl.hold(_jit(rng, 1.3))
-    for link in ("left_hip", "right_hip", "left_thigh", "right_thigh"):
-        tl.add_contact(link, 0, t_sit, t_rise)
+    t_rise = rise_and_stand(tl, rng, via, sp.lean, stand_xy, stand_z, half, t_sit, 1.3)
     plan = tl.build()
     _land_segment(plan, t_lean, t_back)
     qpos = solve_plan(plan, posture=posture)
