@@ -18,10 +18,17 @@ def annotate(
     robot: str = typer.Option(None, "--robot", help="G1 MJCF to use instead of the mjlab asset."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or summary."),
     json_out: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+    workers: int = typer.Option(None, "--workers", "-j", help="Local worker processes (default: all cores)."),
+    backend: str = typer.Option("local", "--backend", help="local | ray (pip install -e \".[ray]\")."),
+    address: str = typer.Option(None, "--address", help="Ray cluster to join (auto, host:port); default: a local Ray."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run into --out (or add new clips)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out once the new run is complete."),
+    part_clips: int = typer.Option(32, "--part-clips", help="Clips per part file (and per resumable batch)."),
 ):
     """Reconstruct the support geometry of every clip and write the motion-terrain dataset."""
     from terrainforge import commands
-    raise typer.Exit(commands.annotate(paths, out, config, format, fps, robot, quiet, json_out))
+    raise typer.Exit(commands.annotate(paths, out, config, format, fps, robot, quiet, json_out, workers,
+                                       backend, address, resume, overwrite, part_clips))
 
 
 @terrainforge_app.command()

@@ -1,13 +1,17 @@
 """The motion-terrain dataset: one Parquet row per clip (the contract between terrainforge, wbc and users).
 
 `write_dataset(rows, out)` writes one file when `out` ends in `.parquet`, else part files in a
-directory that `pyarrow.dataset` reads as one. `read_dataset(path)` checks the schema version and
+directory that `pyarrow.dataset` reads as one; every file is written under a temporary name and
+renamed into place when complete, and a folder holds nothing but `part-<hash>.parquet` files. `read_dataset(path)` checks the schema version and
 returns the table; `rows_from_table` turns it back into `ClipRecord`s.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -17,13 +21,17 @@ import pyarrow as pa
 import pyarrow.dataset as pads
 import pyarrow.parquet as pq
 
+from terrainforge.atomic import atomic_file, swap_folder, temp_name
+
 SCHEMA_VERSION = "1"
 ROW_GROUP_CLIPS = 32  # nested columns over ~2 GB in one row group break pyarrow's scanner
+MAX_ROW_GROUP_FRAMES = 4_000_000   # 576 MB of float32 qpos: long clips stay far below that limit
 
 META_SCHEMA_VERSION = b"terrainforge.schema_version"
 META_PACKAGE_VERSION = b"terrainforge.package_version"
 META_PARAMETERS = b"terrainforge.parameters"
 META_ROBOT_HASH = b"terrainforge.robot_model_sha256"
+META_RUN_HASH = b"terrainforge.run_sha256"   # parameters + robot + input options (resume checks it)
 
 
 class DatasetError(ValueError):
@@ -159,98 +167,144 @@ def _qpos_array(clips: list[np.ndarray]) -> pa.Array:
     return pa.ListArray.from_arrays(pa.array(offsets), frames)
 
 
-def dataset_metadata(parameters: dict, robot_hash: str) -> dict[bytes, bytes]:
+def dataset_metadata(parameters: dict, robot_hash: str, run_hash: str = "") -> dict[bytes, bytes]:
     from terrainforge import __version__
     return {
         META_SCHEMA_VERSION: SCHEMA_VERSION.encode(),
         META_PACKAGE_VERSION: __version__.encode(),
         META_PARAMETERS: json.dumps(parameters, sort_keys=True).encode(),
         META_ROBOT_HASH: robot_hash.encode(),
+        META_RUN_HASH: run_hash.encode(),
     }
 
 
-class DatasetWriter:
-    """Appends clips in sorted batches: one `.parquet` file, or numbered part files in a directory.
+def row_groups(records: Sequence[ClipRecord]) -> list[list[ClipRecord]]:
+    """Consecutive groups of at most ROW_GROUP_CLIPS clips and MAX_ROW_GROUP_FRAMES frames."""
+    groups: list[list[ClipRecord]] = []
+    frames = 0
+    for record in records:
+        if not groups or len(groups[-1]) >= ROW_GROUP_CLIPS or \
+                (frames + record.num_frames > MAX_ROW_GROUP_FRAMES and groups[-1]):
+            groups.append([])
+            frames = 0
+        groups[-1].append(record)
+        frames += record.num_frames
+    return groups
 
-    Rows are buffered and flushed every `row_group_clips`; `close()` writes what is left. A clip is
-    written whole or not at all, so an interrupted run never leaves a partial row.
-    """
 
-    def __init__(self, out: str | Path, metadata: dict[bytes, bytes],
-                 row_group_clips: int = ROW_GROUP_CLIPS):
-        self.out = Path(out)
-        self.schema = SCHEMA.with_metadata(metadata)
-        self.row_group_clips = row_group_clips
-        self._pending: list[ClipRecord] = []
-        self._writer: pq.ParquetWriter | None = None
-        self._part = 0
-        self.num_written = 0
-        self.single_file = self.out.suffix == ".parquet"
-        if not self.single_file:
-            self.out.mkdir(parents=True, exist_ok=True)
-            self._part = len(list(self.out.glob("part-*.parquet")))
+def part_name(clip_ids: Sequence[str]) -> str:
+    """A part file's name from its content (the ids of its clips), never from a count."""
+    digest = hashlib.sha256("\n".join(clip_ids).encode()).hexdigest()[:16]
+    return f"part-{digest}.parquet"
 
-    def append(self, record: ClipRecord) -> None:
-        self._pending.append(record)
-        if len(self._pending) >= self.row_group_clips:
-            self._flush()
 
-    def _flush(self) -> None:
-        if not self._pending:
-            return
-        table = records_to_table(self._pending).replace_schema_metadata(self.schema.metadata)
-        if self.single_file:
-            if self._writer is None:
-                self.out.parent.mkdir(parents=True, exist_ok=True)
-                self._writer = pq.ParquetWriter(self.out, self.schema)
-            self._writer.write_table(table, row_group_size=self.row_group_clips)
-        else:
-            path = self.out / f"part-{self._part:05d}.parquet"
-            pq.write_table(table, path, row_group_size=self.row_group_clips)
-            self._part += 1
-        self.num_written += len(self._pending)
-        self._pending = []
+def write_records(records: Iterable[ClipRecord], path: str | Path, metadata: dict[bytes, bytes]) -> int:
+    """One Parquet file of `records` (streamed by row group), written under a temporary name and
+    renamed into place when complete."""
+    schema = SCHEMA.with_metadata(metadata)
+    written = 0
+    with atomic_file(path) as tmp:
+        with pq.ParquetWriter(tmp, schema) as writer:
+            pending: list[ClipRecord] = []
+            for record in records:
+                pending.append(record)
+                if len(pending) >= ROW_GROUP_CLIPS:
+                    written += _write_groups(writer, pending, schema)
+                    pending = []
+            written += _write_groups(writer, pending, schema)
+            if written == 0:
+                writer.write_table(records_to_table([]).replace_schema_metadata(schema.metadata))
+    return written
 
-    def close(self) -> None:
-        self._flush()
-        if self.single_file and self._writer is None:
-            pq.write_table(records_to_table([]).replace_schema_metadata(self.schema.metadata), self.out)
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
 
-    def __enter__(self) -> "DatasetWriter":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+def _write_groups(writer: pq.ParquetWriter, records: list[ClipRecord], schema: pa.Schema) -> int:
+    for group in row_groups(records):
+        writer.write_table(records_to_table(group).replace_schema_metadata(schema.metadata),
+                           row_group_size=len(group))
+    return len(records)
 
 
 def write_dataset(records: Iterable[ClipRecord], out: str | Path, parameters: dict,
                   robot_hash: str) -> int:
-    with DatasetWriter(out, dataset_metadata(parameters, robot_hash)) as writer:
-        for record in records:
-            writer.append(record)
-    return writer.num_written
+    """`out.parquet`: one file; otherwise a folder of part files of ROW_GROUP_CLIPS clips each.
+    Either replaces an existing dataset only once the new one is complete."""
+    out = Path(out)
+    meta = dataset_metadata(parameters, robot_hash)
+    if out.suffix == ".parquet":
+        out.parent.mkdir(parents=True, exist_ok=True)
+        return write_records(records, out, meta)
+    staging = temp_name(out)
+    if staging.exists():
+        shutil.rmtree(staging)
+    staging.mkdir(parents=True)
+    written, chunk = 0, []
+    for record in [*records, None]:
+        if record is not None:
+            chunk.append(record)
+        if chunk and (record is None or len(chunk) >= ROW_GROUP_CLIPS):
+            written += write_records(chunk, staging / part_name([r.clip_id for r in chunk]), meta)
+            chunk = []
+    if written == 0:
+        write_records([], staging / part_name([]), meta)
+    swap_folder(staging, out, out.with_name(f".{out.name}.old-{os.getpid()}"))
+    return written
+
+
+def merge_parts(files: Sequence[Path], out: str | Path, metadata: dict[bytes, bytes]) -> int:
+    """Concatenate part files into one file, a row group at a time (memory: one row group), under
+    a temporary name renamed into place when complete."""
+    schema = SCHEMA.with_metadata(metadata)
+    rows = 0
+    with atomic_file(out) as tmp:
+        with pq.ParquetWriter(tmp, schema) as writer:
+            for file in files:
+                part = pq.ParquetFile(file)
+                for i in range(part.num_row_groups):
+                    group = part.read_row_group(i).cast(SCHEMA).replace_schema_metadata(schema.metadata)
+                    writer.write_table(group, row_group_size=max(1, group.num_rows))
+                    rows += group.num_rows
+            if rows == 0:
+                writer.write_table(records_to_table([]).replace_schema_metadata(schema.metadata))
+    return rows
+
+
+def dataset_files(path: str | Path) -> list[Path]:
+    """The Parquet files of a dataset: the file itself, or a folder's part files in name order."""
+    path = Path(path)
+    return sorted(path.glob("part-*.parquet")) if path.is_dir() else [path]
 
 
 def read_metadata(path: str | Path) -> dict[str, object]:
     path = Path(path)
-    files = sorted(path.glob("part-*.parquet")) if path.is_dir() else [path]
+    files = dataset_files(path)
     if not files or not files[0].exists():
         raise DatasetError(f"{path}: no dataset here (expected a .parquet file or a folder of part files)")
-    try:
-        meta = pq.read_schema(files[0]).metadata or {}
-    except Exception as error:
-        raise DatasetError(f"{files[0]}: not a readable Parquet file ({error})") from error
+    meta = _schema(files[0]).metadata or {}
     if META_SCHEMA_VERSION not in meta:
         raise DatasetError(f"{files[0]}: not a terrainforge dataset (no schema version in its metadata)")
+    try:
+        parameters = json.loads(meta.get(META_PARAMETERS, b"{}"))
+    except ValueError:
+        raise DatasetError(f"{files[0]}: its parameter metadata is not JSON") from None
     return {
-        "schema_version": meta[META_SCHEMA_VERSION].decode(),
-        "package_version": meta.get(META_PACKAGE_VERSION, b"").decode(),
-        "parameters": json.loads(meta.get(META_PARAMETERS, b"{}")),
-        "robot_model_sha256": meta.get(META_ROBOT_HASH, b"").decode(),
+        "schema_version": meta[META_SCHEMA_VERSION].decode(errors="replace"),
+        "package_version": meta.get(META_PACKAGE_VERSION, b"").decode(errors="replace"),
+        "parameters": parameters,
+        "robot_model_sha256": meta.get(META_ROBOT_HASH, b"").decode(errors="replace"),
+        "run_sha256": meta.get(META_RUN_HASH, b"").decode(errors="replace"),
     }
+
+
+def _schema(file: Path) -> pa.Schema:
+    try:
+        return pq.read_schema(file)
+    except (pa.ArrowException, OSError) as error:
+        raise DatasetError(f"{file}: not a readable Parquet file ({_first_line(error)})") from None
+
+
+def _first_line(error: BaseException) -> str:
+    lines = str(error).strip().splitlines()
+    return lines[0] if lines else type(error).__name__
 
 
 def read_dataset(path: str | Path, columns: list[str] | None = None) -> pa.Table:
@@ -262,7 +316,13 @@ def read_dataset(path: str | Path, columns: list[str] | None = None) -> pa.Table
     missing = [c for c in (columns or SCHEMA.names) if c not in SCHEMA.names]
     if missing:
         raise DatasetError(f"unknown columns {missing}")
-    table = pads.dataset(str(path), format="parquet").to_table(columns=columns)
+    files = dataset_files(path)
+    for file in files[1:]:
+        _schema(file)   # a part without a footer is named, not reported as a scanner error
+    try:
+        table = pads.dataset([str(f) for f in files], format="parquet").to_table(columns=columns)
+    except (pa.ArrowException, OSError) as error:
+        raise DatasetError(f"{path}: corrupt Parquet data ({_first_line(error)})") from None
     absent = [n for n in (columns or SCHEMA.names[:8]) if n not in table.column_names]
     if absent:
         raise DatasetError(f"{path}: missing required columns {absent}")

@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .motion import check_timing
 from .motion import (
     G1_JOINT_NAMES,
     NUM_JOINTS,
@@ -247,19 +248,11 @@ def _load_bones_seed_csv(path: Path, fps: float | None) -> tuple[np.ndarray, flo
 # NPZ
 # ------------------------------------------------------------------------------------------
 
-def _open_npz(path: Path) -> dict[str, np.ndarray]:
+def _open_npz(path: Path) -> "LazyNpz":
+    # Members are decompressed when read and refused above a size cap (terrainforge.npzread).
+    from .npzread import LazyNpz
     try:
-        with np.load(path, allow_pickle=False) as archive:
-            out = {}
-            for key in archive.files:
-                try:
-                    out[key] = archive[key]
-                except ValueError:
-                    raise _err(path, f"npz key {key!r} holds pickled Python objects",
-                               "plain numeric or string arrays (pickles in npz are not loaded)") from None
-            return out
-    except MotionError:
-        raise
+        return LazyNpz(path, lambda what, expected: _err(path, what, expected))
     except (zipfile.BadZipFile, EOFError) as exc:
         raise _err(path, f"not a readable npz archive: {_first_line(exc)}", "a NumPy .npz file") from None
     except (OSError, ValueError) as exc:
@@ -503,6 +496,7 @@ def load_motion(path: str | Path, format: str | None = None, fps: float | None =
     """
     qpos, src_fps, _ = read_raw(path, format=format, fps=fps)
     qpos = validate_motion(qpos, source=str(path))
+    check_timing(qpos, src_fps, source=str(path))
     qpos = resample(clean_qpos(qpos), src_fps, TARGET_FPS)
     return Motion(qpos=np.ascontiguousarray(qpos, dtype=np.float64), fps=float(TARGET_FPS),
                   source=str(path))

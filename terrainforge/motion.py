@@ -196,3 +196,30 @@ def resample(qpos: np.ndarray, src_fps: float, dst_fps: float = TARGET_FPS) -> n
     xyzw = Slerp(t_src, rots)(t_dst).as_quat()
     out[:, 3:7] = normalize_quats(xyzw[:, [3, 0, 1, 2]])
     return out
+
+
+MIN_SOURCE_FPS = 10.0
+"""Lowest accepted source frame rate (Hz). Contact onsets are sharp decelerations lasting about a
+tenth of a second; below 10 Hz they fall between frames, and resampling a mistyped rate (0.01)
+to 50 Hz would invent hundreds of thousands of frames."""
+MAX_SOURCE_FPS = 1000.0
+"""Highest accepted source frame rate (Hz): above any optical motion capture in use; a larger
+value (1e9) is a unit mistake and would collapse the clip to one frame."""
+MAX_ROOT_SPEED = 15.0
+"""Fastest root speed (m/s) between two source frames; above the human sprint record (12.4 m/s).
+A faster jump is a teleport: clips concatenated without a reset, or a tracking glitch."""
+
+
+def check_timing(qpos: np.ndarray, fps: float, source: object = "") -> None:
+    """Refuse absurd source frame rates and root teleports (MotionError naming the value or frame).
+
+    qpos: (T, 36) raw source frames; fps: their rate."""
+    if not (MIN_SOURCE_FPS <= fps <= MAX_SOURCE_FPS):
+        raise _err(source, f"frame rate {fps:g} Hz", f"{MIN_SOURCE_FPS:g} to {MAX_SOURCE_FPS:g} Hz")
+    step = np.linalg.norm(np.diff(np.asarray(qpos)[:, :3], axis=0), axis=1)
+    jumps = np.flatnonzero(step * fps > MAX_ROOT_SPEED)
+    if jumps.size:
+        i = int(jumps[0])
+        raise _err(source, f"root jumps {step[i]:.3g} m between frames {i} and {i + 1} "
+                   f"({step[i] * fps:.3g} m/s; {jumps.size} such jump(s)): a teleport",
+                   f"root speed below {MAX_ROOT_SPEED:g} m/s; split the clip there")
