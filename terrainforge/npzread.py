@@ -28,10 +28,10 @@ class LazyNpz(Mapping):
     `error(what, expected)` builds the exception raised for a refused member (the loaders pass
     their one-line MotionError factory, so messages name the file)."""
 
-    def __init__(self, path: str | Path, error, max_member_bytes: int = MAX_MEMBER_BYTES):
+    def __init__(self, path: str | Path, error, max_member_bytes: int | None = None):
         self.path = Path(path)
         self._error = error
-        self._max = int(max_member_bytes)
+        self._max = int(MAX_MEMBER_BYTES if max_member_bytes is None else max_member_bytes)
         if not zipfile.is_zipfile(self.path):
             raise zipfile.BadZipFile("File is not a zip file")
         self._npz = np.load(self.path, allow_pickle=False)
