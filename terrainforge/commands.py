@@ -70,6 +70,22 @@ def annotate(paths: list[str], out: str, config: str | None = None, format: str 
              json_out: bool = False, workers: int | None = None, backend: str = "local",
              address: str | None = None, resume: bool = False, overwrite: bool = False,
              part_clips: int = ROW_GROUP_CLIPS) -> int:
+    """Annotate a corpus into `out`; the exit code (0 all written, 1 some failed, 2 usage or output
+    problem, 130 interrupted). Never raises: every problem is one line on stderr."""
+    try:
+        return _annotate(paths, out, config, format, fps, robot, quiet, json_out, workers, backend,
+                         address, resume, overwrite, part_clips)
+    except KeyboardInterrupt:
+        Console(stderr=True).print(f"interrupted before any clip was annotated; {escape(out)} is unchanged",
+                                   soft_wrap=True)
+        return EXIT_INTERRUPTED
+    except Exception as error:  # noqa: BLE001 - a bug still gets one line, and the dataset is safe
+        error_line(f"internal error: {type(error).__name__}: {error} (please report it; {out} is unchanged)")
+        return EXIT_USAGE
+
+
+def _annotate(paths, out, config, format, fps, robot, quiet, json_out, workers, backend, address,
+              resume, overwrite, part_clips) -> int:
     console = _console(quiet, json_out)
     try:
         params = load_params(config)
@@ -137,6 +153,8 @@ def annotate(paths: list[str], out: str, config: str | None = None, format: str 
             soft_wrap=True)
         return EXIT_INTERRUPTED
     except BackendError as error:
+        if not store.batches:
+            store.discard()
         error_line(error)
         return EXIT_USAGE
     except OSError as error:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import tempfile
 import threading
 import time
@@ -193,6 +194,7 @@ class RayPool:
     def __enter__(self) -> "RayPool":
         ray = self.ray
         if not ray.is_initialized():
+            _check_reachable(self.address)
             try:
                 ray.init(address=None if self.address in (None, "local") else self.address,
                          include_dashboard=False, log_to_driver=False, configure_logging=False)
@@ -231,6 +233,18 @@ class RayPool:
         finally:
             for ref in flying:
                 ray.cancel(ref, force=True)
+
+
+def _check_reachable(address: str | None, timeout: float = 5.0) -> None:
+    """Fail in seconds, not minutes (Ray retries an unreachable head for a long time)."""
+    if address in (None, "local", "auto") or address.startswith("ray://"):
+        return
+    host, _, port = address.rpartition(":")
+    try:
+        socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout).close()
+    except (OSError, ValueError) as error:
+        raise BackendError(f"--address {address}: no Ray head reachable there "
+                           f"({getattr(error, 'strerror', None) or error})") from None
 
 
 def make_backend(backend: str, job: Job, model, workers: int | None = None, address: str | None = None):
