@@ -23,7 +23,7 @@ def annotate(
     address: str = typer.Option(None, "--address", help="Ray cluster to join (auto, host:port); default: a local Ray."),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run into --out (or add new clips)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out once the new run is complete."),
-    part_clips: int = typer.Option(32, "--part-clips", help="Clips per part file (and per resumable batch)."),
+    part_clips: int = typer.Option(None, "--part-clips", help="Clips per part file and resumable batch (default 32)."),
 ):
     """Reconstruct the support geometry of every clip and write the motion-terrain dataset."""
     from terrainforge import commands

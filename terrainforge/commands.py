@@ -20,7 +20,7 @@ from terrainforge.motion import MAX_SOURCE_FPS, MIN_SOURCE_FPS
 from terrainforge.params import ParamsError, PipelineParams
 from terrainforge.robot import RobotModelError, load_robot, model_hash, resolve_robot_path
 from terrainforge.runstore import Output, OutputError, RunStore, check_output, run_hash
-from terrainforge.workers import BackendError, Job, make_backend
+from terrainforge.workers import BackendError, Job, default_workers, make_backend
 
 EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -69,7 +69,7 @@ def annotate(paths: list[str], out: str, config: str | None = None, format: str 
              fps: float | None = None, robot: str | None = None, quiet: bool = False,
              json_out: bool = False, workers: int | None = None, backend: str = "local",
              address: str | None = None, resume: bool = False, overwrite: bool = False,
-             part_clips: int = ROW_GROUP_CLIPS) -> int:
+             part_clips: int | None = None) -> int:
     """Annotate a corpus into `out`; the exit code (0 all written, 1 some failed, 2 usage or output
     problem, 130 interrupted). Never raises: every problem is one line on stderr."""
     try:
@@ -87,6 +87,7 @@ def annotate(paths: list[str], out: str, config: str | None = None, format: str 
 def _annotate(paths, out, config, format, fps, robot, quiet, json_out, workers, backend, address,
               resume, overwrite, part_clips) -> int:
     console = _console(quiet, json_out)
+    part_clips = ROW_GROUP_CLIPS if part_clips is None else part_clips
     try:
         params = load_params(config)
         _check_options(format, fps, workers, part_clips, resume, overwrite)
@@ -105,7 +106,7 @@ def _annotate(paths, out, config, format, fps, robot, quiet, json_out, workers, 
                     "fps": fps, "schema_version": SCHEMA_VERSION, "package_version": __version__}
         metadata = dataset_metadata(params.to_dict(), robot_sha, run_hash(run_info))
         job = Job(params, robot, format, fps)
-        n_workers = None if workers is None else min(workers, max(1, len(found.clips)))
+        n_workers = min(workers or default_workers(), max(1, len(found.clips)))
         pool = make_backend(backend, job, model, n_workers, address)
         store = RunStore.open(output, run_info, metadata,
                               "resume" if resume else "overwrite" if overwrite else "new")

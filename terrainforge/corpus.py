@@ -9,7 +9,6 @@ a run was interrupted and resumed.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import unicodedata
 from dataclasses import dataclass, field
@@ -20,6 +19,7 @@ from terrainforge import loaders
 from terrainforge.dataset import ROW_GROUP_CLIPS, ClipRecord, clip_id_for
 from terrainforge.motion import MotionError
 from terrainforge.params import PipelineParams
+from terrainforge.robot import sha256_of
 
 MOTION_SUFFIXES: tuple[str, ...] = tuple(getattr(loaders, "MOTION_SUFFIXES", (".csv", ".npz", ".pkl", ".pickle")))
 # Motion formats we cannot read: inside a folder they are failures (the user learns they were not
@@ -64,14 +64,6 @@ class Discovery:
     failures: list[Failure]                      # missing paths, unsupported motion formats, unreadable
     skipped: int = 0                             # non-motion files inside the folders
     duplicates: list[tuple[str, str]] = field(default_factory=list)   # (source, same content as)
-
-
-def file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _is_sidecar(file: Path) -> bool:
@@ -121,7 +113,7 @@ def discover(paths: Iterable[str | Path]) -> Discovery:
     duplicates = []
     for _, clip in sorted(found.values(), key=lambda item: item[1].source):
         try:
-            clip_id = clip_id_for(clip.source, file_digest(clip.path))
+            clip_id = clip_id_for(clip.source, sha256_of(clip.path))
         except OSError as error:
             failures.append(Failure(clip.source, one_line(f"{clip.path}: cannot read ({error.strerror})")))
             continue

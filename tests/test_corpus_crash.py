@@ -143,18 +143,13 @@ def test_only_bad_inputs_or_an_empty_folder_never_replace_a_dataset(tmp_path):
     out = tmp_path / "d.parquet"
     assert annotate(make_corpus(tmp_path / "c", 2), "--out", out, "--workers", 1, "-q").exit_code == 0
     old = read_rows(out)
-    bad = tmp_path / "bad"
-    bad.mkdir()
-    (bad / "broken.csv").write_text("1,2,3\n")
-    result = annotate(bad, "--out", out, "--overwrite")
-    assert result.exit_code == 1 and "left as it was" in result.output
-    assert read_rows(out).equals(old)
-    empty = tmp_path / "empty"
-    empty.mkdir()
-    (empty / "README").write_text("docs")
-    result = annotate(empty, "--out", out, "--overwrite")
-    assert result.exit_code == 2 and "no motion files" in result.output
-    assert read_rows(out).equals(old)
+    cases = (("bad", "broken.csv", "1,2,3\n", 1, "left as it was"), ("empty", "README", "docs", 2, "no motion files"))
+    for folder, name, text, code, message in cases:
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / name).write_text(text)
+        result = annotate(tmp_path / folder, "--out", out, "--overwrite")
+        assert result.exit_code == code and message in result.output
+        assert read_rows(out).equals(old)
 
 
 def test_swap_folder_keeps_the_old_folder_until_the_new_is_in_place(tmp_path):
