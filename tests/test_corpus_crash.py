@@ -12,7 +12,7 @@ import pytest
 
 from corpus_helpers import (annotate, fork_annotate, kill, make_corpus, manifest_lines, read_rows,
                             spawn_annotate, wait_for)
-from terrainforge.atomic import swap_folder
+from terrainforge.atomic import restore_aside, swap_folder
 from terrainforge.runstore import Output
 
 
@@ -56,6 +56,9 @@ def test_previous_dataset_survives_a_kill_at_any_moment(tmp_path, kind):
         pid = fork_annotate([new_corpus], out, part_clips=2, overwrite=True)
         time.sleep(full * step / 6)
         kill(pid)
+        if not out.exists():        # killed between the two renames of a folder swap: the next run
+            paths = Output.parse(str(out))          # puts the old folder back (tested below)
+            assert restore_aside(paths.out, paths.aside)
         table = read_rows(out)                      # always readable, never partial
         assert table.equals(old) or table.equals(new)
         seen.add("new" if table.equals(new) else "old")
