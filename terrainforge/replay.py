@@ -156,6 +156,24 @@ def sample_surfaces(model: mujoco.MjModel, params: ReplayParams):
             np.concatenate(out_pos), np.concatenate(out_nrm))
 
 
+_SAMPLES: dict = {}
+
+
+def cached_samples(model: mujoco.MjModel, params: ReplayParams):
+    """`sample_surfaces`, computed once per model and parameters (they do not depend on the clip);
+    the arrays are read-only because every replay of that model shares them."""
+    key = (id(model), params)
+    hit = _SAMPLES.get(key)
+    if hit is None or hit[0] is not model:
+        if len(_SAMPLES) >= 4:
+            _SAMPLES.clear()
+        samples = sample_surfaces(model, params)
+        for array in samples[1:]:
+            array.flags.writeable = False
+        hit = _SAMPLES[key] = (model, samples)
+    return hit[1]
+
+
 def _neighbours(model, a: int, b: int) -> bool:
     return a == b or model.body_parentid[a] == b or model.body_parentid[b] == a
 
@@ -178,17 +196,19 @@ def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayP
     extra = [e for e in extra if e[0] >= 0]
     extra_body = np.array([e[0] for e in extra], int)
     T = motion.num_frames
-    pos = np.empty((T, len(geoms), 3))
-    rot = np.empty((T, len(geoms), 3, 3))
-    body_pos = np.empty((T, len(extra), 3))
-    body_rot = np.empty((T, len(extra), 3, 3))
-    for t in range(T):
-        data.qpos[:] = motion.qpos[t]
-        mujoco.mj_kinematics(model, data)
-        pos[t] = data.geom_xpos[geoms]
-        rot[t] = data.geom_xmat[geoms].reshape(-1, 3, 3)
-        body_pos[t] = data.xpos[extra_body]
-        body_rot[t] = data.xmat[extra_body].reshape(-1, 3, 3)
+    # One mj_kinematics call per frame (~3 us on the G1) is faster than forward kinematics
+    # vectorised over frames in numpy (3x slower, measured); whole-array copies out of MjData,
+    # indexed once after the loop, keep the per-frame Python work to a minimum.
+    geom_xpos, geom_xmat = np.empty((T, model.ngeom, 3)), np.empty((T, model.ngeom, 9))
+    xpos, xmat = np.empty((T, model.nbody, 3)), np.empty((T, model.nbody, 9))
+    qpos, kinematics = data.qpos, mujoco.mj_kinematics
+    for t, q in enumerate(motion.qpos):
+        qpos[:] = q
+        kinematics(model, data)
+        geom_xpos[t], geom_xmat[t], xpos[t], xmat[t] = data.geom_xpos, data.geom_xmat, data.xpos, data.xmat
+    pos, rot = geom_xpos[:, geoms], geom_xmat[:, geoms].reshape(T, -1, 3, 3)
+    body_pos, body_rot = xpos[:, extra_body], xmat[:, extra_body].reshape(T, -1, 3, 3)
+    del geom_xpos, geom_xmat, xpos, xmat
     half = np.where(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE, model.geom_size[geoms, 1], 0.0)
     axis = rot[:, :, :, 2] * half[None, :, None]
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in geoms]
@@ -198,7 +218,7 @@ def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayP
     ends_b = np.array([e[2][1] for e in extra]).reshape(-1, 3)
     extra_a = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_a)
     extra_b = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_b)
-    link_names, s_geom, s_link, s_pos, s_nrm = sample_surfaces(model, params)
+    link_names, s_geom, s_link, s_pos, s_nrm = cached_samples(model, params)
     return Replay(
         fps=motion.fps,
         geom_names=tuple(names) + tuple(f"{e[1]}_volume" for e in extra),
