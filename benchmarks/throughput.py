@@ -119,15 +119,11 @@ def main() -> None:
         raise SystemExit(f"{REAL}: the real clips are needed")
     clips = [REAL / c for c in args.clips] if args.clips is not None else \
         sorted(p for p in REAL.rglob("*") if p.suffix in (".csv", ".npz", ".pkl"))
-    with tempfile.TemporaryDirectory() as tmp:
-        rows = [run_child(c) for c in clips]
-        long_row = run_child(long_clip(args.long_minutes, Path(tmp))) if args.long_minutes > 0 else None
+    rows = [run_child(c) for c in clips]
     print(f"{'clip':34s} {'motion s':>9s} {'cpu s':>7s} {'x real time':>11s} {'kinematics x':>12s} "
           f"{'peak MB':>8s} {'base MB':>8s}")
-    for r in rows + ([long_row] if long_row else []):
-        cpu = r["load_cpu"] + r["pipeline_cpu"]
-        print(f"{Path(r['clip']).name[:34]:34s} {r['motion_s']:9.1f} {cpu:7.2f} {r['motion_s'] / cpu:11.1f} "
-              f"{r['motion_s'] / r['kinematics_cpu']:12.0f} {r['peak_rss_mb']:8.0f} {r['base_rss_mb']:8.0f}")
+    for r in rows:
+        print_row(r)
     motion = sum(r["motion_s"] for r in rows)
     cpu = sum(r["load_cpu"] + r["pipeline_cpu"] for r in rows)
     kin = sum(r["kinematics_cpu"] for r in rows)
@@ -141,10 +137,21 @@ def main() -> None:
     print(f"\n{'stage (short clips)':34s} {'cpu s':>7s} {'share':>6s} {'x real time':>11s}")
     for k in sorted(stages, key=lambda k: -stages[k]):
         print(f"{k:34s} {stages[k]:7.2f} {stages[k] / cpu:6.1%} {motion / max(stages[k], 1e-9):11.0f}")
-    if long_row:
-        print(f"\nlong clip ({long_row['motion_s'] / 60:.1f} min): peak RSS {long_row['peak_rss_mb']:.0f} MB "
-              f"(after imports and model {long_row['base_rss_mb']:.0f} MB), "
-              f"{long_row['motion_s'] / (long_row['load_cpu'] + long_row['pipeline_cpu']):.1f}x real time")
+    sys.stdout.flush()
+    if args.long_minutes > 0:
+        with tempfile.TemporaryDirectory() as tmp:
+            r = run_child(long_clip(args.long_minutes, Path(tmp)))
+        print()
+        print_row(r)
+        print(f"long clip ({r['motion_s'] / 60:.1f} min): peak RSS {r['peak_rss_mb']:.0f} MB "
+              f"(after imports and model {r['base_rss_mb']:.0f} MB), "
+              f"{r['motion_s'] / (r['load_cpu'] + r['pipeline_cpu']):.1f}x real time")
+
+
+def print_row(r: dict) -> None:
+    cpu = r["load_cpu"] + r["pipeline_cpu"]
+    print(f"{Path(r['clip']).name[:34]:34s} {r['motion_s']:9.1f} {cpu:7.2f} {r['motion_s'] / cpu:11.1f} "
+          f"{r['motion_s'] / r['kinematics_cpu']:12.0f} {r['peak_rss_mb']:8.0f} {r['base_rss_mb']:8.0f}", flush=True)
 
 
 if __name__ == "__main__":

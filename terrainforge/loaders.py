@@ -21,6 +21,7 @@ from typing import Any, Callable
 import numpy as np
 
 from .motion import check_timing
+from .npzread import LazyNpz
 from .motion import (
     G1_JOINT_NAMES,
     NUM_JOINTS,
@@ -248,9 +249,8 @@ def _load_bones_seed_csv(path: Path, fps: float | None) -> tuple[np.ndarray, flo
 # NPZ
 # ------------------------------------------------------------------------------------------
 
-def _open_npz(path: Path) -> "LazyNpz":
+def _open_npz(path: Path) -> LazyNpz:
     # Members are decompressed when read and refused above a size cap (terrainforge.npzread).
-    from .npzread import LazyNpz
     try:
         return LazyNpz(path, lambda what, expected: _err(path, what, expected))
     except (zipfile.BadZipFile, EOFError) as exc:
