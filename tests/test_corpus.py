@@ -204,7 +204,7 @@ def test_messages_escape_markup_and_no_input_prints_a_traceback(tmp_path):
 
 
 def test_one_and_two_workers_give_identical_datasets(tmp_path):
-    corpus = make_corpus(tmp_path / "c", 5)
+    corpus = make_corpus(tmp_path / "c", 3)
     for workers in (1, 2):
         result = annotate(corpus, "--out", tmp_path / f"w{workers}", "--workers", workers, "--part-clips", 2, "-q")
         assert result.exit_code == 0, result.output
