@@ -22,10 +22,17 @@ def annotate(
     fill_missing_joints: bool = typer.Option(False, "--fill-missing-joints",
                                              help="Set G1 joints a file's joint_names lack to the default pose "
                                                   "(said per clip) instead of refusing the file."),
+    workers: int = typer.Option(None, "--workers", "-j", help="Local worker processes (default: all cores)."),
+    backend: str = typer.Option("local", "--backend", help="local | ray (pip install -e \".[ray]\")."),
+    address: str = typer.Option(None, "--address", help="Ray cluster to join (auto, host:port); default: a local Ray."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run into --out (or add new clips)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing --out once the new run is complete."),
+    part_clips: int = typer.Option(None, "--part-clips", help="Clips per part file and resumable batch (default 32)."),
 ):
     """Reconstruct the support geometry of every clip and write the motion-terrain dataset."""
     from terrainforge import commands
-    raise typer.Exit(commands.annotate(paths, out, config, format, fps, robot, quiet, json_out,
+    raise typer.Exit(commands.annotate(paths, out, config, format, fps, robot, quiet, json_out, workers,
+                                       backend, address, resume, overwrite, part_clips,
                                        fill_missing_joints=fill_missing_joints))
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from . import loaders_npz, loaders_pkl
 from .loaders_npz import HOLOSOMA, OMNIRETARGET, qpos_layout
+from .motion import check_timing
 from .motion import (
     G1_JOINT_NAMES,
     QPOS_DIM,
@@ -348,6 +349,7 @@ def load_motion(path: str | Path, format: str | None = None, fps: float | None =
     raw, _ = read_clip(path, format, fps, clip, fill_missing_joints)
     source = str(path) if clip is None else f"{path}#{clip}"
     qpos = validate_motion(raw.qpos, source=source)
+    check_timing(qpos, raw.fps, source=source)
     qpos = resample(clean_qpos(qpos), raw.fps, TARGET_FPS)
     obj = None
     if raw.object_pose is not None:

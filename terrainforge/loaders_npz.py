@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from terrainforge.joints import decode_names, to_g1_order
+from terrainforge.npzread import LazyNpz
 from terrainforge.motion import NUM_JOINTS, QUAT_NORM_TOL, MotionError, _err
 from terrainforge.rawclip import RawClip, check_fps, first_line
 
@@ -33,19 +34,11 @@ _READING = {OMNIRETARGET: "OmniRetarget [qw qx qy qz, x y z, joints]",
 OBJECT_COLS = 7
 
 
-def open_npz(path: Path) -> dict[str, np.ndarray]:
+def open_npz(path: Path) -> LazyNpz:
+    """The archive's members, decompressed only when read and refused above a size cap
+    (`terrainforge.npzread`): an unused 2 GB member of a 2 MB file is never inflated."""
     try:
-        with np.load(path, allow_pickle=False) as archive:
-            out = {}
-            for key in archive.files:
-                try:
-                    out[key] = archive[key]
-                except ValueError:
-                    raise _err(path, f"npz key {key!r} holds pickled Python objects",
-                               "plain numeric or string arrays (pickles in npz are not loaded)") from None
-            return out
-    except MotionError:
-        raise
+        return LazyNpz(path, lambda what, expected: _err(path, what, expected))
     except (zipfile.BadZipFile, EOFError) as exc:
         raise _err(path, f"not a readable npz archive: {first_line(exc)}", "a NumPy .npz file") from None
     except (OSError, ValueError) as exc:

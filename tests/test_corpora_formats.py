@@ -259,8 +259,8 @@ def test_hostile_joblib_is_refused_without_running(tmp_path, compress):
     assert probe.exists()
     msg = expect(path, "unsafe pickle", "system")
     assert not marker.exists(), msg
-    clips, failures = discover([path])
-    assert clips == [] and "unsafe pickle" in failures[0].reason and not marker.exists()
+    found = discover([path])
+    assert found.clips == [] and "unsafe pickle" in found.failures[0].reason and not marker.exists()
 
 
 def test_corrupt_and_unsupported_pickles(tmp_path):
@@ -295,8 +295,9 @@ def test_assumed_frame_rate_is_recorded(tmp_path):
 def test_discover_expands_libraries(tmp_path):
     write_motion_lib_pkl(tmp_path / "lib.pkl", {"b": (motion(), 30.0), "a": (motion(), 30.0)})
     write_holosoma_npz(tmp_path / "one.npz", motion(), 30)
-    clips, failures = discover([tmp_path])
-    assert failures == []
+    found = discover([tmp_path])
+    clips = found.clips
+    assert found.failures == []
     assert [(c.source, c.clip) for c in clips] == [("lib.pkl#a", "a"), ("lib.pkl#b", "b"), ("one.npz", None)]
     assert isinstance(clips[0], ClipInput)
 
@@ -366,9 +367,7 @@ def test_annotate_library_and_filled_joints(tmp_path, g1_model, capsys):
 @pytest.mark.slow
 @pytest.mark.realdata
 def test_all_omniretarget_files_annotate(tmp_path, g1_model):
-    from terrainforge.corpus import run_corpus
-    from terrainforge.params import PipelineParams
-    clips, missing = discover([omni_dir()])
-    assert [c.source for c in clips] == [f"{n}.npz" for n in OMNI_CLIPS] and missing == []
-    summary = run_corpus(clips, tmp_path / "o.parquet", g1_model, PipelineParams(), "test")
-    assert summary.written == 7 and summary.failed == 0, summary.failures
+    from terrainforge.commands import annotate
+    found = discover([omni_dir()])
+    assert sorted(c.source for c in found.clips) == [f"{n}.npz" for n in OMNI_CLIPS] and found.failures == []
+    assert annotate([str(omni_dir())], str(tmp_path / "o.parquet"), quiet=True, workers=1) == 0
