@@ -101,3 +101,46 @@ def train(
     except TrainError as error:
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
+
+
+@wbc_app.command("eval")
+def eval_(
+    checkpoint: list[str] = typer.Option(..., "--checkpoint", help="Checkpoint or run directory (repeat to compare policies)."),
+    data: str = typer.Option(..., "--data", help="Parquet dataset the benchmarks are built from."),
+    split: str = typer.Option("all", "--split", help="all, or a comma list of standard,terrain,implausible,fall."),
+    out: str = typer.Option("eval", "--out", help="Folder for results.json / results.csv / results_clips.json."),
+    r_safe: float = typer.Option(3.0, "--r-safe", help="Command-filter Mahalanobis radius."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Run without the command filter."),
+    sweep_r_safe: str = typer.Option(None, "--sweep-r-safe", help="Radii, e.g. 1,2,3,4,6: Standard MPKPE and Implausible SR plot."),
+    clips: str = typer.Option("holdout", "--clips", help="holdout (the seeded held-out clips) or all."),
+    holdout_fraction: float = typer.Option(0.2, "--holdout-fraction", help="Fraction of clips held out."),
+    holdout_seed: int = typer.Option(0, "--holdout-seed", help="Seed of the held-out split."),
+    envs: int = typer.Option(8, "--envs", help="Clips rolled out in parallel."),
+    threads: int = typer.Option(2, "--threads", help="Physics threads."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar or table."),
+):
+    """Evaluate policies sim-to-sim on the Standard, Terrain, Implausible and Fall benchmarks."""
+    from wbc.evaluate import EvalError, run
+    try:
+        run(checkpoint, data, split, out, r_safe, not no_filter, sweep_r_safe, clips, holdout_fraction,
+            holdout_seed, envs, threads, quiet)
+    except (EvalError, ValueError) as error:
+        typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+
+
+@wbc_app.command("export")
+def export(
+    checkpoint: str = typer.Option(..., "--checkpoint", help="Checkpoint or run directory."),
+    out: str = typer.Option("policy.onnx", "--out", help="ONNX file to write."),
+    r_safe: float = typer.Option(3.0, "--r-safe", help="Command-filter radius baked into the graph."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Export without the command filter."),
+):
+    """Export the deployed single-step policy (KV cache, filter) to ONNX."""
+    from wbc.export_onnx import ExportError, export_checkpoint
+    try:
+        path = export_checkpoint(checkpoint, out, r_safe, not no_filter)
+    except (ExportError, ValueError) as error:
+        typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    typer.echo(f"wrote {path}")
