@@ -90,6 +90,7 @@ def train(
     save_every: int = typer.Option(50, "--save-every", help="Checkpoint every N iterations (and at the end)."),
     init_std: float = typer.Option(None, "--init-std", help="Initial action std (default 1.0; new runs only)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    holdout: bool = typer.Option(False, "--holdout", help="Leave out the clips `wbc eval` holds out (seeded split)."),
 ):
     """Train the behaviour world model tracker with PPO."""
     from wbc.train import TrainError, train as run_training
@@ -97,7 +98,7 @@ def train(
     try:
         run_training(data, out, preset_name=preset, num_envs=envs, iterations=iterations, resume=resume,
                      seed=seed, num_threads=threads, save_every=save_every, quiet=quiet,
-                     model_overrides=overrides)
+                     model_overrides=overrides, holdout=holdout)
     except TrainError as error:
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)

@@ -10,6 +10,7 @@ PD gains, default pose, action scale, observation layout, cache shapes, filter r
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +90,10 @@ def export_onnx(step: DeploymentStep, path: str | Path, env_cfg=None) -> Path:
             torch.zeros(n, step.cfg.ref_dim), torch.ones(n, dtype=torch.bool)) + step.initial_state(n)
     batch_axis = {"k_cache": 1, "v_cache": 1, "k_cache_out": 1, "v_cache_out": 1}
     dynamic = {name: {batch_axis.get(name, 0): "batch"} for name in INPUT_NAMES + OUTPUT_NAMES}
-    with torch.no_grad():
+    # The TorchScript exporter: the torch.export-based one needs onnxscript as a further
+    # dependency; this graph has no data-dependent control flow, so tracing captures it whole.
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")      # its deprecation note and tracer notes on fixed shapes
         torch.onnx.export(step, args, str(path), input_names=list(INPUT_NAMES),
                           output_names=list(OUTPUT_NAMES), dynamic_axes=dynamic,
                           opset_version=OPSET, dynamo=False)
@@ -131,17 +135,12 @@ def initial_state_from_metadata(session):
 def export_checkpoint(checkpoint: str | Path, out: str | Path, radius: float = 3.0,
                       filter_commands: bool = True) -> Path:
     """`wbc export`: load a checkpoint, export its deployment step, check it runs in onnxruntime."""
-    import warnings
-
     from wbc.train import TrainError, load_policy
     _require()
     try:
         model = load_policy(checkpoint).model
     except TrainError as error:
         raise ExportError(str(error)) from error
-    step = DeploymentStep(model, radius, filter_commands)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")      # tracer notes about Python-side shapes (fixed here)
-        path = export_onnx(step, out)
+    path = export_onnx(DeploymentStep(model, radius, filter_commands), out)
     onnx_session(path)                        # fail here, not on the robot, if it does not load
     return path

@@ -284,8 +284,9 @@ class _progress:
 
 # ------------------------------------------------------------------------------ entry points --
 
-def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int):
-    """The real TrackingEnv over a Parquet dataset, with user-readable errors."""
+def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int, holdout: bool = False):
+    """The real TrackingEnv over a Parquet dataset, with user-readable errors; `holdout` leaves
+    out the clips `wbc eval` holds out (`wbc.splits`, default fraction and seed)."""
     path = Path(data)
     if not path.exists():
         raise TrainError(f"dataset not found: {path} (expected a .parquet file or a folder of part files "
@@ -293,7 +294,11 @@ def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int):
     from wbc.data import MotionLibrary
     from wbc.env import TrackingEnv
     try:
-        library = MotionLibrary.from_dataset(path)
+        if holdout:
+            from wbc.splits import read_records, split_records
+            library = MotionLibrary(split_records(read_records(path))[0], source=str(path))
+        else:
+            library = MotionLibrary.from_dataset(path)
     except ValueError as error:               # DatasetError, MotionLibraryError: wrong schema etc.
         raise TrainError(str(error)) from error
     if library.num_clips == 0:
@@ -306,11 +311,12 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
           seed: int | None = None, num_threads: int = 2, save_every: int = 50, quiet: bool = False,
           env_factory: Callable | None = None, log: Callable[[str], None] = print,
           model_overrides: dict | None = None, ppo_overrides: dict | None = None,
-          env_groups: int | None = None) -> Trainer:
+          env_groups: int | None = None, holdout: bool = False) -> Trainer:
     """Train (or with `resume`, continue) a run in `out` up to `iterations` iterations in total.
 
     `model_overrides` / `ppo_overrides` replace fields of the preset's ModelConfig / PPOConfig
-    (new runs only; a resumed run keeps its own configuration); `env_groups` likewise sets
+    (new runs only; a resumed run keeps its own configuration); `holdout` trains without the
+    clips `wbc eval` holds out (`wbc.splits`); `env_groups` likewise sets
     `TrainConfig.env_groups` (split-batch collection).
     `env_factory(num_envs, seed, num_threads)` replaces the real env (tests use a fake one).
     Returns the `Trainer` after the run.
@@ -346,7 +352,7 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
             raise TrainError(f"{out} already holds a run; pass --resume to continue it or choose "
                              f"another --out")
     if env_factory is None:
-        env = make_env(data, cfg.num_envs, cfg.seed, num_threads)
+        env = make_env(data, cfg.num_envs, cfg.seed, num_threads, holdout=holdout)
     else:
         env = env_factory(cfg.num_envs, cfg.seed, num_threads)
     trainer = Trainer(env, cfg, out, quiet=quiet, log=log)
