@@ -145,3 +145,25 @@ def export(
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
     typer.echo(f"wrote {path}")
+
+
+@wbc_app.command("play")
+def play(
+    checkpoint: str = typer.Option(..., "--checkpoint", help="Checkpoint or run directory."),
+    data: str = typer.Option(..., "--data", help="Parquet dataset holding the clip."),
+    clip: str = typer.Option(..., "--clip", help="Clip id to stream through the policy."),
+    video: str = typer.Option(None, "--video", help="Render offscreen to this mp4 (else the viewer, with a display)."),
+    r_safe: float = typer.Option(3.0, "--r-safe", help="Command-filter radius."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Run without the command filter."),
+    width: int = typer.Option(640, "--width"),
+    height: int = typer.Option(480, "--height"),
+):
+    """Stream a clip through the deployed policy in MuJoCo and render it (reference as a ghost)."""
+    from wbc.play import PlayError, play as run_play
+    try:
+        summary = run_play(checkpoint, data, clip, video, r_safe, not no_filter, width, height)
+    except PlayError as error:
+        typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    typer.echo(f"{summary['clip']}: {summary['steps']} steps, filter acted on {summary['filter_acted']} of "
+               f"{summary['filter_judged']}" + (f"; wrote {summary['video']}" if "video" in summary else ""))

@@ -60,3 +60,36 @@ def test_streamed_rollout_equals_the_eval_env():
     env.close()
     robot, tracked = tracker.history[-1]
     np.testing.assert_allclose(tracked, lib.qpos[40])        # 40 steps in: tracking frame 40
+
+
+def test_wbc_play_renders_a_video_with_the_ghost(tmp_path):
+    pytest.importorskip("imageio", reason="imageio not installed (pip install 'terrainforge[video]')")
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from terrainforge.dataset import write_dataset
+    from wbc.config import preset
+    ROOT = Path(__file__).resolve().parents[2]
+    rec = _clip(frames=12)
+    write_dataset([rec], tmp_path / "d.parquet", parameters={}, robot_hash="")
+    torch.manual_seed(0)
+    cfg = preset("tiny")
+    torch.save({"config": cfg.to_dict(), "model": BehaviorWorldModel(cfg.model).state_dict()}, tmp_path / "checkpoint.pt")
+    video = tmp_path / "out.mp4"
+    args = ["play", "--checkpoint", str(tmp_path), "--data", str(tmp_path / "d.parquet"), "--clip", "walk",
+            "--video", str(video), "--width", "64", "--height", "48"]
+    # a fresh process: MuJoCo chooses its OpenGL platform (EGL here) when first imported
+    env = dict(os.environ, MUJOCO_GL="egl")
+    run = [sys.executable, "-c", "from cli import wbc_app; wbc_app()"]
+    result = subprocess.run(run + args, capture_output=True, text=True, env=env, cwd=ROOT)
+    if result.returncode == 1 and "rendering unavailable" in result.stderr:
+        pytest.skip(f"no offscreen OpenGL here: {result.stderr.strip()}")
+    assert result.returncode == 0, result.stderr
+    assert "12 steps" in result.stdout and video.stat().st_size > 0
+    import imageio.v2 as imageio
+    assert imageio.get_reader(str(video)).count_frames() == 12
+    missing = subprocess.run(run + args[:5] + ["--clip", "nope", "--video", str(video)], capture_output=True,
+                             text=True, env=env, cwd=ROOT)
+    assert missing.returncode == 1 and "no clip 'nope'" in missing.stderr and "Traceback" not in missing.stderr
