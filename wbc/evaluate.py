@@ -30,6 +30,7 @@ COLUMNS = (("policy", "policy", "{}"), ("benchmark", "benchmark", "{}"), ("r_saf
            ("clips", "clips", "{}"), ("mpkpe_mm", "MPKPE mm", "{:.1f}"), ("root_vel_mm_s", "RootVel mm/s", "{:.1f}"),
            ("root_pos_mm", "RootPos mm", "{:.1f}"), ("sr_pct", "SR %", "{:.1f}"),
            ("jerk_rad_s3", "Jerk rad/s3", "{:.1f}"), ("retracted_pct", "filter acted %", "{:.1f}"),
+           ("m2_median", "median M^2", "{:.3g}"),
            ("steps", "steps", "{}"))
 
 
@@ -108,7 +109,7 @@ def rollout_clips(policy: DeployedPolicy, records: Sequence, fallen: bool = Fals
         results: dict[int, dict] = {}
         while (active >= 0).any():
             result = env.step(policy.act(obs.prop, obs.prev_action, obs.ref))
-            snap = env.snapshot
+            snap = dict(env.snapshot, m2=policy.last_mahalanobis_sq.copy())
             for i in np.where(active >= 0)[0]:
                 traces[i].append({k: v[i] for k, v in snap.items()})
             if on_steps:
@@ -141,6 +142,9 @@ def _finish(trace: list[dict], clip_id: str, criterion: SuccessCriterion, policy
     if sim_failed:                       # the simulation diverged: the clip could not be finished
         out["success"] = False
     out["sim_failed"] = sim_failed
+    m2 = stack["m2"][1:]                   # the first step is never judged
+    out["m2_median"] = float(np.median(m2)) if len(m2) else float("nan")
+    out["_m2"] = m2
     out["filtered_steps"] = int(policy.filtered_steps[i])
     out["retracted_steps"] = int(policy.retracted_steps[i])
     policy.filtered_steps[i] = policy.retracted_steps[i] = 0
@@ -153,12 +157,13 @@ def aggregate(per_clip: list[dict]) -> dict:
     if not per_clip:
         nan = float("nan")
         return {"clips": 0, "mpkpe_mm": nan, "root_vel_mm_s": nan, "root_pos_mm": nan, "sr_pct": nan,
-                "jerk_rad_s3": nan, "retracted_pct": nan, "steps": 0}
+                "jerk_rad_s3": nan, "m2_median": nan, "retracted_pct": nan, "steps": 0}
     mean = lambda k: float(np.nanmean([c[k] for c in per_clip]))  # noqa: E731
     judged = sum(c["filtered_steps"] for c in per_clip)
     return {"clips": len(per_clip), "mpkpe_mm": mean("mpkpe_mm"), "root_vel_mm_s": mean("root_vel_mm_s"),
             "root_pos_mm": mean("root_pos_mm"), "sr_pct": 100.0 * mean("success"),
             "jerk_rad_s3": mean("jerk_rad_s3"),
+            "m2_median": float(np.median(np.concatenate([c["_m2"] for c in per_clip]))),
             "retracted_pct": 100.0 * sum(c["retracted_steps"] for c in per_clip) / judged if judged else float("nan"),
             "steps": sum(c["steps"] for c in per_clip)}
 
@@ -205,7 +210,7 @@ def evaluate(models: dict, records: Sequence, benchmarks: Sequence[str], radius:
             for b, recs in per_bench.items():
                 per_clip = rollout_clips(policy, recs, fallen=b == "fall", num_envs=num_envs,
                                          num_threads=num_threads, criterion=criterion, on_steps=advance)
-                clips[name][b] = per_clip
+                clips[name][b] = [{k: v for k, v in c.items() if k != "_m2"} for c in per_clip]
                 rows.append({"policy": name, "benchmark": b, "r_safe": radius if filter_commands else float("inf"),
                              **aggregate(per_clip)})
     return rows, clips

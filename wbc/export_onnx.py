@@ -19,7 +19,7 @@ import torch
 from wbc.deploy import INPUT_NAMES, OUTPUT_NAMES, DeploymentStep, deployment_ref_mask
 
 OPSET = 17
-INSTALL_HINT = "ONNX export needs onnx and onnxruntime: pip install 'terrainforge[onnx]'"
+INSTALL_HINT = "ONNX export needs onnx and onnxruntime (dependencies of terrainforge): pip install -e ."
 
 
 class ExportError(RuntimeError):

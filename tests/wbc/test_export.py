@@ -75,7 +75,7 @@ def test_the_deployed_policy_never_sees_the_root_translation():
 
 
 def test_onnx_parity_over_a_long_rollout_across_resets(tmp_path):
-    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install 'terrainforge[onnx]')")
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (a dependency: pip install -e .)")
     from wbc.deploy import DeploymentStep
     from wbc.export_onnx import export_onnx, onnx_session, read_metadata
     model = _model()
@@ -95,7 +95,7 @@ def test_onnx_parity_over_a_long_rollout_across_resets(tmp_path):
 
 
 def test_cli_export_writes_a_loadable_model(tmp_path):
-    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (pip install 'terrainforge[onnx]')")
+    pytest.importorskip("onnxruntime", reason="onnxruntime not installed (a dependency: pip install -e .)")
     from typer.testing import CliRunner
 
     from cli import wbc_app

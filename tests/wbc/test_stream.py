@@ -62,7 +62,9 @@ def test_streamed_rollout_equals_the_eval_env():
     np.testing.assert_allclose(tracked, lib.qpos[40])        # 40 steps in: tracking frame 40
 
 
+@pytest.mark.slow
 def test_wbc_play_renders_a_video_with_the_ghost(tmp_path):
+    """Slow: a fresh process (MuJoCo picks EGL at import) loading torch and mujoco again."""
     pytest.importorskip("imageio", reason="imageio not installed (pip install 'terrainforge[video]')")
     import os
     import subprocess
