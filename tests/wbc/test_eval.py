@@ -17,12 +17,7 @@ from wbc.splits import implausible_records, is_held_out, split_records
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "motions"
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _record(clip_id, frames=60, primitives=()):
@@ -91,17 +86,6 @@ def test_a_terrain_clip_loses_its_supports():
     assert [len(r.primitives) for r in recs if r.clip_id != "climb#nosupport"] == [1, 1]
 
 
-def _tiny_checkpoint(path):
-    from wbc.config import preset
-    from wbc.model import BehaviorWorldModel
-    torch.manual_seed(0)
-    cfg = preset("tiny")
-    path.mkdir(parents=True, exist_ok=True)
-    torch.save({"config": cfg.to_dict(), "model": BehaviorWorldModel(cfg.model).state_dict()},
-               path / "checkpoint.pt")
-    return path
-
-
 def test_every_clip_runs_to_its_end_and_fall_starts_are_fallen():
     from wbc.config import PRESETS
     from wbc.deploy import DeployedPolicy
@@ -119,12 +103,12 @@ def test_every_clip_runs_to_its_end_and_fall_starts_are_fallen():
     assert fallen[0]["steps"] == 39
 
 
-def test_wbc_eval_end_to_end_on_the_example_dataset(tmp_path):
+def test_wbc_eval_end_to_end_on_the_example_dataset(tmp_path, tiny_checkpoint):
     from cli import terrainforge_app, wbc_app
     data = tmp_path / "data.parquet"
     annotated = CliRunner().invoke(terrainforge_app, ["annotate", str(EXAMPLES), "--out", str(data), "--quiet"])
     assert annotated.exit_code == 0, annotated.output
-    run = _tiny_checkpoint(tmp_path / "run")
+    run = tiny_checkpoint(tmp_path / "run")
     out = tmp_path / "eval"
     result = CliRunner().invoke(wbc_app, ["eval", "--checkpoint", str(run), "--data", str(data),
                                           "--split", "standard,terrain", "--clips", "all", "--out", str(out),
@@ -146,12 +130,12 @@ def test_wbc_eval_end_to_end_on_the_example_dataset(tmp_path):
     assert bad.exit_code == 1 and "--split" in bad.output and "Traceback" not in bad.output
 
 
-def test_eval_without_held_out_clips_says_what_to_do(tmp_path):
+def test_eval_without_held_out_clips_says_what_to_do(tmp_path, tiny_checkpoint):
     from terrainforge.dataset import write_dataset
 
     from cli import wbc_app
     ids = [i for i in (f"c{k}" for k in range(40)) if not is_held_out(i)][:2]
     write_dataset([_record(i, frames=10) for i in ids], tmp_path / "d.parquet", parameters={}, robot_hash="")
-    result = CliRunner().invoke(wbc_app, ["eval", "--checkpoint", str(_tiny_checkpoint(tmp_path / "run")),
+    result = CliRunner().invoke(wbc_app, ["eval", "--checkpoint", str(tiny_checkpoint(tmp_path / "run")),
                                           "--data", str(tmp_path / "d.parquet"), "--out", str(tmp_path / "e")])
     assert result.exit_code == 1 and "--clips all" in result.output and "Traceback" not in result.output

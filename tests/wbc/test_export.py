@@ -13,13 +13,7 @@ from wbc.model import BehaviorWorldModel, TrackingPolicy
 
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """The deployment setting; two OpenMP threads spin-wait on the shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 def _model(seed=0):
     torch.manual_seed(seed)
@@ -94,15 +88,12 @@ def test_onnx_parity_over_a_long_rollout_across_resets(tmp_path):
     assert json.dumps(meta["observation_layout"]["prop"][-1]) == '["joint_vel", 38, 67]'
 
 
-def test_cli_export_writes_a_loadable_model(tmp_path):
+def test_cli_export_writes_a_loadable_model(tmp_path, tiny_checkpoint):
     pytest.importorskip("onnxruntime", reason="onnxruntime not installed (a dependency: pip install -e .)")
     from typer.testing import CliRunner
 
     from cli import wbc_app
-    from wbc.config import preset
-    cfg = preset("tiny")
-    model = _model()
-    torch.save({"config": cfg.to_dict(), "model": model.state_dict()}, tmp_path / "checkpoint.pt")
+    tiny_checkpoint(tmp_path)
     result = CliRunner().invoke(wbc_app, ["export", "--checkpoint", str(tmp_path), "--out", str(tmp_path / "p.onnx")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "p.onnx").exists()

@@ -13,13 +13,7 @@ D, K = 64, 4
 
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    """The deployment setting; two OpenMP threads spin-wait on the shared 2-core machine."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 def _gmm(seed=0):
     g = torch.Generator().manual_seed(seed)

@@ -15,12 +15,7 @@ from wbc.robot_sim import default_joint_pose
 from wbc.stream import LOOKAHEAD_FRAMES, LiveTracker
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _clip(frames=80):
@@ -63,7 +58,7 @@ def test_streamed_rollout_equals_the_eval_env():
 
 
 @pytest.mark.slow
-def test_wbc_play_renders_a_video_with_the_ghost(tmp_path):
+def test_wbc_play_renders_a_video_with_the_ghost(tmp_path, tiny_checkpoint):
     """Slow: a fresh process (MuJoCo picks EGL at import) loading torch and mujoco again."""
     pytest.importorskip("imageio", reason="imageio not installed (pip install 'terrainforge[video]')")
     import os
@@ -72,13 +67,10 @@ def test_wbc_play_renders_a_video_with_the_ghost(tmp_path):
     from pathlib import Path
 
     from terrainforge.dataset import write_dataset
-    from wbc.config import preset
     ROOT = Path(__file__).resolve().parents[2]
     rec = _clip(frames=12)
     write_dataset([rec], tmp_path / "d.parquet", parameters={}, robot_hash="")
-    torch.manual_seed(0)
-    cfg = preset("tiny")
-    torch.save({"config": cfg.to_dict(), "model": BehaviorWorldModel(cfg.model).state_dict()}, tmp_path / "checkpoint.pt")
+    tiny_checkpoint(tmp_path)
     video = tmp_path / "out.mp4"
     args = ["play", "--checkpoint", str(tmp_path), "--data", str(tmp_path / "d.parquet"), "--clip", "walk",
             "--video", str(video), "--width", "64", "--height", "48"]
