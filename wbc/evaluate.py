@@ -265,26 +265,34 @@ def results_table(rows: list[dict]):
 
 
 def sweep_plot(rows: list[dict], path: str | Path) -> Path:
-    """Standard MPKPE and Implausible SR against the filter radius (one line per policy)."""
+    """Standard MPKPE, Implausible SR and how often the filter acted (Standard and Implausible)
+    against the filter radius, one line per policy; a benchmark without clips says so."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.5))
-    for name in dict.fromkeys(r["policy"] for r in rows):
-        for ax, bench, key in ((a, "standard", "mpkpe_mm"), (b, "implausible", "sr_pct")):
-            pts = sorted((r["r_safe"], r[key]) for r in rows if r["policy"] == name and r["benchmark"] == bench)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.5))
+    panels = ((axes[0], "standard", "mpkpe_mm", "Standard MPKPE (mm)"),
+              (axes[1], "implausible", "sr_pct", "Implausible SR (%)"),
+              (axes[2], "implausible", "retracted_pct", "filter acted (%)"),
+              (axes[2], "standard", "retracted_pct", "filter acted (%)"))
+    for ax, bench, key, label in panels:
+        drawn = False
+        for name in dict.fromkeys(r["policy"] for r in rows):
+            pts = sorted((r["r_safe"], r[key]) for r in rows if r["policy"] == name and r["benchmark"] == bench
+                         and r["clips"] and np.isfinite(r[key]))
             if pts:
-                ax.plot(*zip(*pts), marker="o", label=name)
-    a.set(xlabel="R_safe", ylabel="Standard MPKPE (mm)")
-    b.set(xlabel="R_safe", ylabel="Implausible SR (%)")
-    for ax in (a, b):
+                ax.plot(*zip(*pts), marker="o", label=f"{name} ({bench})" if key == "retracted_pct" else name)
+                drawn = True
+        ax.set(xlabel="R_safe", ylabel=label)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        if drawn:
+            ax.legend(fontsize=7)
+        elif not ax.lines:
+            ax.text(0.5, 0.5, f"no {bench} clips", ha="center", va="center", transform=ax.transAxes)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
-
 
 # ---------------------------------------------------------------------------- entry point --
 
