@@ -139,3 +139,17 @@ def test_eval_without_held_out_clips_says_what_to_do(tmp_path, tiny_checkpoint):
     result = CliRunner().invoke(wbc_app, ["eval", "--checkpoint", str(tiny_checkpoint(tmp_path / "run")),
                                           "--data", str(tmp_path / "d.parquet"), "--out", str(tmp_path / "e")])
     assert result.exit_code == 1 and "--clips all" in result.output and "Traceback" not in result.output
+
+
+def test_sweep_radii_are_checked_and_the_plot_is_written(tmp_path):
+    from wbc.evaluate import EvalError, parse_radii, sweep_plot
+    assert parse_radii("1,2,3,4,6") == [1.0, 2.0, 3.0, 4.0, 6.0]
+    for bad in ("1,x", "0,3", "-1"):
+        with pytest.raises(EvalError, match="--sweep-r-safe"):
+            parse_radii(bad)
+    rows = [{"policy": "p", "benchmark": b, "r_safe": r, "clips": 2, "mpkpe_mm": 80.0 + r, "sr_pct": 50.0,
+             "retracted_pct": 100.0 / r} for r in (1.0, 3.0) for b in ("standard", "implausible")]
+    rows.append({"policy": "p", "benchmark": "standard", "r_safe": 6.0, "clips": 0, "mpkpe_mm": float("nan"),
+                 "sr_pct": float("nan"), "retracted_pct": float("nan")})
+    path = sweep_plot(rows, tmp_path / "sweep.png")
+    assert path.stat().st_size > 1000
