@@ -29,6 +29,7 @@ from torch import nn
 
 from wbc.config import ModelConfig
 from wbc.fsq import fsq_quantize
+from wbc.observations import ROOT_TRANSLATION_SLICE
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -419,7 +420,8 @@ def command_filter(z, logits, mean, log_sigma, radius: float = 3.0,
 # ---------------------------------------------------------------------- deployment wrapper --
 
 class TrackingPolicy:
-    """Step-by-step inference with the KV cache and (optionally) the command filter.
+    """Step-by-step inference with the KV cache and (optionally) the command filter, in the
+    deployment mode: the reference-root translation is zeroed (wbc.deploy is the exportable form).
 
     >>> policy = TrackingPolicy(model)
     >>> policy.reset(num_envs)
@@ -451,6 +453,9 @@ class TrackingPolicy:
     @torch.no_grad()
     def act(self, prop, prev_action, ref):
         prop, prev_action, ref = (torch.as_tensor(x, dtype=torch.float32) for x in (prop, prev_action, ref))
+        # deployment mode (docs/wbc-eval.md): the robot's global position is unknown on hardware
+        ref = ref.clone()
+        ref.view(ref.shape[0], -1, 44)[..., ROOT_TRANSLATION_SLICE] = 0.0
         if self.cache is None:
             self.reset(num_envs=prop.shape[0])
         prop_n, ref_n = self.model.normalize(prop, ref)

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from wbc.config import PRESETS
-from wbc.deploy import DeployedPolicy, deployment_ref_mask
+from wbc.deploy import DeployedPolicy
 from wbc.model import BehaviorWorldModel, TrackingPolicy
 
 
@@ -41,8 +41,7 @@ def _rollout(policies, steps=45, n=3, reset_at=(17, 30), radius_masks=False):
                 p.reset(done)
         prop, prev, ref = _inputs(rng, n)
         for j, p in enumerate(policies):
-            masked = ref * deployment_ref_mask() if isinstance(p, TrackingPolicy) else ref
-            actions[j].append(np.asarray(p.act(prop, prev, masked)))
+            actions[j].append(np.asarray(p.act(prop, prev, ref)))
     return [np.stack(a) for a in actions]
 
 

@@ -202,7 +202,9 @@ def test_tracking_policy_filters_with_previous_prediction_except_first_step():
     policy.act(*inputs[1])
     assert policy.last_retracted.all()
     # the filtered command is what the core consumed
-    prop_n, ref_n = model.normalize(inputs[1][0], inputs[1][2])
+    masked = inputs[1][2].clone()
+    masked.view(2, 10, 44)[..., 38:41] = 0.0           # deployment mode: no root translation
+    prop_n, ref_n = model.normalize(inputs[1][0], masked)
     z, *_ = command_filter(model.encode(ref_n), prev.gmm_logits, prev.gmm_mean, prev.gmm_log_sigma, 0.5)
     with torch.no_grad():
         expected, _ = model.core_step(prop_n, inputs[1][1], z, KVCache(cache.k, cache.v, cache.valid, cache.pos))
