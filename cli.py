@@ -143,6 +143,7 @@ def train(
     save_every: int = typer.Option(50, "--save-every", help="Checkpoint every N iterations (and at the end)."),
     init_std: float = typer.Option(None, "--init-std", help="Initial action std (default 1.0; new runs only)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    holdout: bool = typer.Option(False, "--holdout", help="Leave out the clips `wbc eval` holds out (seeded split)."),
 ):
     """Train the behaviour world model tracker with PPO."""
     from wbc.train import TrainError, train as run_training
@@ -150,7 +151,72 @@ def train(
     try:
         run_training(data, out, preset_name=preset, num_envs=envs, iterations=iterations, resume=resume,
                      seed=seed, num_threads=threads, save_every=save_every, quiet=quiet,
-                     model_overrides=overrides)
+                     model_overrides=overrides, holdout=holdout)
     except TrainError as error:
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)
+
+
+@wbc_app.command("eval")
+def eval_(
+    checkpoint: list[str] = typer.Option(..., "--checkpoint", help="Checkpoint or run directory (repeat to compare policies)."),
+    data: str = typer.Option(..., "--data", help="Parquet dataset the benchmarks are built from."),
+    split: str = typer.Option("all", "--split", help="all, or a comma list of standard,terrain,implausible,fall."),
+    out: str = typer.Option("eval", "--out", help="Folder for results.json / results.csv / results_clips.json."),
+    r_safe: float = typer.Option(3.0, "--r-safe", help="Command-filter Mahalanobis radius."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Run without the command filter."),
+    sweep_r_safe: str = typer.Option(None, "--sweep-r-safe", help="Radii, e.g. 1,2,3,4,6: Standard MPKPE and Implausible SR plot."),
+    clips: str = typer.Option("holdout", "--clips", help="holdout (the seeded held-out clips) or all."),
+    holdout_fraction: float = typer.Option(0.2, "--holdout-fraction", help="Fraction of clips held out."),
+    holdout_seed: int = typer.Option(0, "--holdout-seed", help="Seed of the held-out split."),
+    envs: int = typer.Option(8, "--envs", help="Clips rolled out in parallel."),
+    threads: int = typer.Option(2, "--threads", help="Physics threads."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar or table."),
+):
+    """Evaluate policies sim-to-sim on the Standard, Terrain, Implausible and Fall benchmarks."""
+    from wbc.evaluate import EvalError, run
+    try:
+        run(checkpoint, data, split, out, r_safe, not no_filter, sweep_r_safe, clips, holdout_fraction,
+            holdout_seed, envs, threads, quiet)
+    except (EvalError, ValueError) as error:
+        typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+
+
+@wbc_app.command("export")
+def export(
+    checkpoint: str = typer.Option(..., "--checkpoint", help="Checkpoint or run directory."),
+    out: str = typer.Option("policy.onnx", "--out", help="ONNX file to write."),
+    r_safe: float = typer.Option(3.0, "--r-safe", help="Command-filter radius baked into the graph."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Export without the command filter."),
+):
+    """Export the deployed single-step policy (KV cache, filter) to ONNX."""
+    from wbc.export_onnx import ExportError, export_checkpoint
+    try:
+        path = export_checkpoint(checkpoint, out, r_safe, not no_filter)
+    except (ExportError, ValueError) as error:
+        typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    typer.echo(f"wrote {path}")
+
+
+@wbc_app.command("play")
+def play(
+    checkpoint: str = typer.Option(..., "--checkpoint", help="Checkpoint or run directory."),
+    data: str = typer.Option(..., "--data", help="Parquet dataset holding the clip."),
+    clip: str = typer.Option(..., "--clip", help="Clip id to stream through the policy."),
+    video: str = typer.Option(None, "--video", help="Render offscreen to this mp4 (else the viewer, with a display)."),
+    r_safe: float = typer.Option(3.0, "--r-safe", help="Command-filter radius."),
+    no_filter: bool = typer.Option(False, "--no-filter", help="Run without the command filter."),
+    width: int = typer.Option(640, "--width"),
+    height: int = typer.Option(480, "--height"),
+):
+    """Stream a clip through the deployed policy in MuJoCo and render it (reference as a ghost)."""
+    from wbc.play import PlayError, play as run_play
+    try:
+        summary = run_play(checkpoint, data, clip, video, r_safe, not no_filter, width, height)
+    except PlayError as error:
+        typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
+        raise typer.Exit(1)
+    typer.echo(f"{summary['clip']}: {summary['steps']} steps, filter acted on {summary['filter_acted']} of "
+               f"{summary['filter_judged']}" + (f"; wrote {summary['video']}" if "video" in summary else ""))
