@@ -89,6 +89,8 @@ def train(
     threads: int = typer.Option(2, "--threads", help="Torch and physics threads."),
     save_every: int = typer.Option(50, "--save-every", help="Checkpoint every N iterations (and at the end)."),
     init_std: float = typer.Option(None, "--init-std", help="Initial action std (default 1.0; new runs only)."),
+    device: str = typer.Option(None, "--device", help="Model update on cpu | cuda (collection stays on the CPU; "
+                                                      "cuda falls back to cpu with a note when no GPU is present)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ):
     """Train the behaviour world model tracker with PPO."""
@@ -97,7 +99,7 @@ def train(
     try:
         run_training(data, out, preset_name=preset, num_envs=envs, iterations=iterations, resume=resume,
                      seed=seed, num_threads=threads, save_every=save_every, quiet=quiet,
-                     model_overrides=overrides)
+                     model_overrides=overrides, device=device)
     except TrainError as error:
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields, replace
 
+from wbc.layout import ACTION_DIM, CRITIC, PROP, REF_DIM
+
 # ---------------------------------------------------------------------------------------------
 # Trainer part: model, PPO, training loop, presets
 # ---------------------------------------------------------------------------------------------
@@ -23,8 +25,8 @@ class ModelConfig:
     Parameters
     ----------
     prop_dim, action_dim, ref_dim, critic_dim : int
-        Interface sizes (67, 29, 440, 1756): proprioception, action, reference window, privileged
-        critic observation.
+        Interface sizes (67, 29, 440, 1756, from the tables in ``wbc.layout``): proprioception,
+        action, reference window, privileged critic observation.
     latent_dim : int, default 64
         Size of the continuous behaviour command z.
     fsq_levels : int, default 32
@@ -57,10 +59,10 @@ class ModelConfig:
         normalization); statistics are updated during collection and saved with the model.
     """
 
-    prop_dim: int = 67
-    action_dim: int = 29
-    ref_dim: int = 440
-    critic_dim: int = 1756
+    prop_dim: int = PROP.size
+    action_dim: int = ACTION_DIM
+    ref_dim: int = REF_DIM
+    critic_dim: int = CRITIC.size
     latent_dim: int = 64
     fsq_levels: int = 32
     encoder_hidden: tuple[int, ...] = (512, 256)
@@ -99,8 +101,18 @@ class PPOConfig:
     learning_rate : float, default 1e-3
         Initial learning rate (Adam); adapted on KL when ``schedule == "adaptive"``.
     schedule : {"adaptive", "fixed"}, default "adaptive"
+        Adaptive: once per update, LR /= ``lr_factor`` when the update's KL (mean over the last
+        epoch's minibatches, measured before each step, against the rollout policy) exceeds
+        2 * desired, LR *= ``lr_factor`` when it is below desired / 2. rsl_rl adapts before every
+        minibatch step instead; the KL to the rollout policy only grows within an update, so there
+        the rate climbed x1.5 per step while KL < 0.005, overshot and then fell to ``lr_min`` for
+        the rest of every update (measured: at 1e-5 from the 13th of 20 steps of the first update
+        on, KL 0.03, clip fraction 0.46).
     desired_kl : float, default 0.01
-        Adaptive schedule: LR /= ``lr_factor`` when KL > 2 * desired, *= when KL < desired / 2.
+    kl_stop_factor : float, default 4.0
+        Adaptive schedule: the update's remaining minibatch steps are skipped once a minibatch's
+        KL exceeds ``kl_stop_factor * desired_kl`` (a guard while the rate is still too high;
+        0 disables it).
     lr_factor : float, default 1.5
     lr_min, lr_max : float, default 1e-5, 1e-2
     max_grad_norm : float, default 1.0
@@ -112,7 +124,8 @@ class PPOConfig:
         analytic (~delta^2 per dimension) and is still measured by the schedule.
     normalize_advantages : bool, default True
     recon_coef, cycle_coef, state_coef, behavior_coef : float
-        Auxiliary loss weights from the report: 0.01, 1.0, 0.02, 0.01.
+        Auxiliary loss weights from the report: 0.01, 1.0, 0.02, 0.01 (the state loss is the
+        squared norm over the 67 dimensions, as in the report's objective).
     """
 
     num_steps: int = 24
@@ -126,6 +139,7 @@ class PPOConfig:
     learning_rate: float = 1e-3
     schedule: str = "adaptive"
     desired_kl: float = 0.01
+    kl_stop_factor: float = 4.0
     lr_factor: float = 1.5
     lr_min: float = 1e-5
     lr_max: float = 1e-2
@@ -165,7 +179,11 @@ class TrainConfig:
         2-core machine, tiny preset, 64 envs: 2 threads 0.32 s per update when the machine is
         quiet, but 2-11 s when other jobs load it (OpenMP threads spinning on oversubscribed
         cores); 1 thread 0.42-0.47 s under the same load.
-    model, ppo : ModelConfig, PPOConfig
+    device : {"cpu", "cuda"}, default "cpu"
+        Where the model update runs; collection (CPU MuJoCo and the batched policy step) stays on
+        the CPU. "cuda" without a GPU falls back to the CPU with a one-line note.
+    model, ppo, env : ModelConfig, PPOConfig, EnvConfig
+        The run's ``config.json`` records all three (the env's reward and termination tables too).
     """
 
     num_envs: int = 64
@@ -176,8 +194,10 @@ class TrainConfig:
     env_groups: int = 1
     collect_torch_threads: int = 1
     update_torch_threads: int = 1
+    device: str = "cpu"
     model: ModelConfig = field(default_factory=ModelConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    env: "EnvConfig" = field(default_factory=lambda: EnvConfig())
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -187,8 +207,9 @@ class TrainConfig:
         d = dict(d)
         model = ModelConfig(**_tuples(ModelConfig, d.pop("model", {})))
         ppo = PPOConfig(**_tuples(PPOConfig, d.pop("ppo", {})))
+        env = EnvConfig.from_dict(d.pop("env", {}))
         known = {f.name for f in fields(cls)}
-        return cls(model=model, ppo=ppo, **{k: v for k, v in d.items() if k in known})
+        return cls(model=model, ppo=ppo, env=env, **{k: v for k, v in d.items() if k in known})
 
 
 def _tuples(cls, d: dict) -> dict:
@@ -220,6 +241,54 @@ def preset(name: str, **train_overrides) -> TrainConfig:
 
 
 @dataclass(frozen=True)
+class RewardTerm:
+    """One reward row (mjlab style): ``weight * func(state[, sigma])``, times the recovery gate
+    when ``gated``; ``func`` names a function of ``wbc.rewards.REGISTRY``. Tracking terms have a
+    kernel width ``sigma`` (their value is ``exp(-e^2 / sigma^2)``); penalties have None."""
+
+    func: str
+    weight: float
+    sigma: float | None = None
+    gated: bool = False
+
+
+@dataclass(frozen=True)
+class TerminationTerm:
+    """One failure-termination row: ``func`` (a name of ``wbc.terminations.FAILURES``) fires when
+    its error exceeds ``threshold``. The recovery gate reads its thresholds from these rows."""
+
+    func: str
+    threshold: float
+
+
+#: The report's reward table. The gate multiplies the precise tracking terms and the contact
+#: penalty; the anchor terms stay ungated and lead a fallen robot back up.
+REWARDS: tuple[RewardTerm, ...] = (
+    RewardTerm("anchor_pos", 1.0, 0.30),
+    RewardTerm("anchor_ori", 0.5, 0.40),
+    RewardTerm("body_pos", 1.0, 0.30, gated=True),
+    RewardTerm("body_ori", 1.0, 0.40, gated=True),
+    RewardTerm("body_lin_vel", 1.0, 1.00, gated=True),
+    RewardTerm("body_ang_vel", 1.0, 3.14, gated=True),
+    RewardTerm("local_head_wrist_pos", 2.0, 0.10, gated=True),
+    RewardTerm("local_wrist_ori", 2.0, 0.30, gated=True),
+    RewardTerm("local_feet_pos", 1.0, 0.15, gated=True),
+    RewardTerm("action_rate", -1e-1),
+    RewardTerm("joint_limit", -10.0),
+    RewardTerm("undesired_contacts", -1e-1, gated=True),
+    RewardTerm("anti_shake_ang_vel", -5e-3),
+    RewardTerm("ankle_joint_acc", -2.5e-6),
+)
+
+#: BeyondMimic's failure terminations (metres, projected-gravity units, metres).
+TERMINATIONS: tuple[TerminationTerm, ...] = (
+    TerminationTerm("anchor_height", 0.25),
+    TerminationTerm("orientation", 0.8),
+    TerminationTerm("ee_height", 0.25),
+)
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     """Tracking environment (``wbc.env.TrackingEnv``); see docs/wbc-env.md.
 
@@ -231,18 +300,19 @@ class EnvConfig:
         Physics steps (200 Hz) per control step (50 Hz).
     episode_seconds : float, default 20.0
         Time-out (truncation); an episode also ends, truncated, at its clip's last frame.
-    num_future_frames : int, default 10
-        Reference window length (frames at 0.02 s).
     num_box_slots : int, default 8
-        Static box geoms per env; a clip's primitives fill the first slots, the rest are parked.
+        Smallest number of static box geoms per env; the pool grows to the dataset's largest
+        primitive count (real stairs have 10-13 treads). A clip's primitives fill the first slots,
+        the rest are parked.
     default_pose : {"knees_bent", "zero"}
         Default joint pose: action offset and reference of the joint-position observation.
-    rewards : tuple of (name, weight, sigma or None)
-        Reward table (names in ``wbc.rewards.REGISTRY``); defaults are the report's.
-    gated_rewards : tuple of str
-        Terms multiplied by the recovery gate.
-    termination_thresholds : tuple of (name, threshold)
-        Failure terminations (``wbc.terminations.FAILURES``).
+    rewards : tuple of RewardTerm
+        Reward table (function, weight, sigma, gated); defaults are the report's (``REWARDS``).
+    terminations : tuple of TerminationTerm
+        Failure terminations (function, threshold); ``TERMINATIONS`` by default.
+    gate_height_width, gate_gravity_width : float, default 0.05, 0.1
+        Widths of the recovery gate's logistic around the anchor-height and orientation
+        termination thresholds.
     terrain_prob, sampler_alpha, sampler_uniform : float
         Adaptive sampler: terrain clip probability 0.2, failure EMA 0.001, 10% uniform.
     reset_pos_noise, reset_yaw_noise, reset_joint_noise : float
@@ -280,20 +350,12 @@ class EnvConfig:
     robot: str | None = None
     decimation: int = 4
     episode_seconds: float = 20.0
-    num_future_frames: int = 10
     num_box_slots: int = 8
     default_pose: str = "knees_bent"
-    rewards: tuple = (
-        ("anchor_pos", 1.0, 0.30), ("anchor_ori", 0.5, 0.40), ("body_pos", 1.0, 0.30),
-        ("body_ori", 1.0, 0.40), ("body_lin_vel", 1.0, 1.00), ("body_ang_vel", 1.0, 3.14),
-        ("local_head_wrist_pos", 2.0, 0.10), ("local_wrist_ori", 2.0, 0.30),
-        ("local_feet_pos", 1.0, 0.15), ("action_rate", -1e-1, None), ("joint_limit", -10.0, None),
-        ("undesired_contacts", -1e-1, None), ("anti_shake_ang_vel", -5e-3, None),
-        ("ankle_joint_acc", -2.5e-6, None))
-    gated_rewards: tuple = (
-        "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "local_head_wrist_pos",
-        "local_wrist_ori", "local_feet_pos", "undesired_contacts")
-    termination_thresholds: tuple = (("anchor_height", 0.25), ("orientation", 0.8), ("ee_height", 0.25))
+    rewards: tuple = REWARDS
+    terminations: tuple = TERMINATIONS
+    gate_height_width: float = 0.05
+    gate_gravity_width: float = 0.1
     soft_joint_limit_factor: float = 0.9
     terrain_prob: float = 0.2
     sampler_alpha: float = 0.001
@@ -329,6 +391,24 @@ class EnvConfig:
     mask_interval: tuple = (2.0, 5.0)
     ref_noise: float = 0.05
 
+    def __post_init__(self):
+        from wbc.rewards import REGISTRY
+        from wbc.terminations import FAILURES
+        for row in self.rewards:
+            if not isinstance(row, RewardTerm) or row.func not in REGISTRY:
+                raise ValueError(f"reward row {row!r}: expected a RewardTerm naming one of {sorted(REGISTRY)}")
+        for row in self.terminations:
+            if not isinstance(row, TerminationTerm) or row.func not in FAILURES:
+                raise ValueError(f"termination row {row!r}: expected a TerminationTerm naming one of "
+                                 f"{sorted(FAILURES)}")
+
+    def threshold(self, func: str) -> float:
+        """The threshold of termination row `func` (the recovery gate reads its own from here)."""
+        for row in self.terminations:
+            if row.func == func:
+                return float(row.threshold)
+        raise KeyError(f"no termination row {func!r} in {[r.func for r in self.terminations]}")
+
     def to_dict(self) -> dict:
         return asdict(self)
 
@@ -340,9 +420,9 @@ class EnvConfig:
             if k not in known:
                 continue
             if k == "rewards":
-                v = tuple(tuple(r) for r in v)
-            elif k == "termination_thresholds":
-                v = tuple(tuple(r) for r in v)
+                v = tuple(RewardTerm(**r) for r in v)
+            elif k == "terminations":
+                v = tuple(TerminationTerm(**r) for r in v)
             elif isinstance(v, list):
                 v = tuple(v)
             out[k] = v

@@ -35,6 +35,7 @@ class ClipInfo:
     box_center: np.ndarray     # (K, 3) floor-shifted
     box_half_size: np.ndarray  # (K, 3)
     box_quat: np.ndarray       # (K, 4) w x y z
+    box_links: tuple = ()      # (K,) the contact-link groups that made each primitive (``Primitive.links``)
 
 
 class MotionLibrary:
@@ -86,7 +87,8 @@ class MotionLibrary:
             self.clips.append(ClipInfo(
                 clip_id=rec.clip_id, num_frames=t, is_terrain=len(prims) > 0, box_center=center,
                 box_half_size=np.array([p.half_size for p in prims], np.float64).reshape(-1, 3),
-                box_quat=np.array([p.quat for p in prims], np.float64).reshape(-1, 4)))
+                box_quat=np.array([p.quat for p in prims], np.float64).reshape(-1, 4),
+                box_links=tuple(tuple(p.links) for p in prims)))
             qpos_all.append(qpos); qvel_all.append(qvel); pos_all.append(pos); quat_all.append(quat)
             lin_all.append(lin); ang_all.append(ang); starts.append(offset)
             offset += t

@@ -17,26 +17,28 @@ from terrainforge.geometry import quat_to_matrix
 from wbc import randomization as dr
 from wbc.config import EnvConfig
 from wbc.data import DT, AdaptiveSampler, MotionLibrary
+from wbc.layout import CRITIC, HISTORY, NUM_FUTURE_FRAMES, PROP, REF_DIM, REF_FRAME
 from wbc.observations import (
-    axis_angle_quat, body_poses_in_frame, cross, critic_observation, proprioception, quat_mul,
-    quat_rotate, quat_rotate_inv, yaw_of, yaw_quat)
+    axis_angle_quat, cross, proprioception, quat_mul, quat_rotate, quat_rotate_inv, yaw_of, yaw_quat)
 from wbc.rewards import ANCHOR, TrackState, compute_rewards, recovery_gate
 from wbc.robot_sim import (
-    FOOT_BODIES, build_scene, copy_model, default_joint_pose, lowest_collision_z, set_boxes)
+    FOOT_BODIES, build_scene, copy_model, default_joint_pose, lift_out_of_contact, link_bodies,
+    lowest_collision_z, set_boxes)
 from wbc.terminations import anchor_height_error, clip_end, failures, gravity_z_error, time_out
 
-HISTORY = 10
+#: why an episode ended, besides the failure rows of the config (``info["episode"]["cause"]``)
+EXTRA_END_CAUSES = ("non_finite", "recovery_timeout", "clip_end", "time_out")
 
 
 @dataclass
 class Observations:
     """All float32, batch first."""
 
-    prop: np.ndarray         # (N, 67)
+    prop: np.ndarray         # (N, PROP.size = 67)
     prev_action: np.ndarray  # (N, 29)
-    ref: np.ndarray          # (N, 440) noisy, root translation masked per env
-    ref_clean: np.ndarray    # (N, 440) no noise, no mask
-    critic: np.ndarray       # (N, 1756)
+    ref: np.ndarray          # (N, REF_DIM = 440) noisy, root translation masked per env
+    ref_clean: np.ndarray    # (N, REF_DIM) no noise, no mask
+    critic: np.ndarray       # (N, CRITIC.size = 1756)
 
     def __getitem__(self, idx) -> "Observations":
         return Observations(self.prop[idx], self.prev_action[idx], self.ref[idx],
@@ -54,9 +56,9 @@ class StepResult:
 
 class TrackingEnv:
     num_actions = 29
-    prop_dim = 67
-    ref_dim = 440
-    critic_dim = 1756
+    prop_dim = PROP.size
+    ref_dim = REF_DIM
+    critic_dim = CRITIC.size
 
     def __init__(self, library: MotionLibrary, num_envs: int, cfg: EnvConfig | None = None,
                  seed: int = 0, num_threads: int = 2):
@@ -65,9 +67,9 @@ class TrackingEnv:
         self.num_envs = n = int(num_envs)
         self.dt = DT
         self.rng = np.random.default_rng(seed)
-        if library.max_boxes > cfg.num_box_slots:
-            raise ValueError(f"a clip has {library.max_boxes} primitives, more than num_box_slots={cfg.num_box_slots}")
-        self.layout = L = build_scene(cfg.robot, cfg.num_box_slots)
+        # the slot pool is sized from the data: real stairs have 10-13 treads
+        self.num_box_slots = max(int(cfg.num_box_slots), int(library.max_boxes))
+        self.layout = L = build_scene(cfg.robot, self.num_box_slots)
         if abs(L.model.opt.timestep * cfg.decimation - DT) > 1e-9:
             raise ValueError("timestep * decimation must equal the 0.02 s control period")
         self.models = [copy_model(L.model) for _ in range(n)]
@@ -87,8 +89,7 @@ class TrackingEnv:
         self.soft_lower, self.soft_upper = mid - half, mid + half
         self.sampler = AdaptiveSampler(library, cfg.terrain_prob, cfg.sampler_alpha, cfg.sampler_uniform)
         self.max_steps = int(round(cfg.episode_seconds / DT))
-        self.reward_table = tuple(tuple(r) for r in cfg.rewards)
-        self.thresholds = dict(cfg.termination_thresholds)
+        self.end_causes = tuple(r.func for r in cfg.terminations) + EXTRA_END_CAUSES
         self.foot_body = np.array([L.model.body(b).id for b in FOOT_BODIES])
         self.wrench_body = np.array([L.model.body(b).id for b in dr.WRENCH_BODIES])
         self.num_threads = max(1, int(num_threads))
@@ -110,6 +111,13 @@ class TrackingEnv:
         self.started = False
         self._geom_body = L.model.geom_bodyid.copy()
         self._undesired_bodies = np.where(L.undesired_body_mask)[0]
+        # box slot of each geom (-1: not a slot) and, per env, which robot bodies may touch each
+        # slot: the links whose contacts made that primitive (a seat's pelvis and thighs, a
+        # kneeling platform's shins, a table's hands)
+        self._geom_slot = np.full(L.model.ngeom + 1, -1)
+        self._geom_slot[L.box_geoms] = np.arange(len(L.box_geoms))
+        self._clip_links = [self._link_mask(c) for c in library.clips]
+        self._slot_links = np.zeros((n, len(L.box_geoms), L.model.nbody), bool)
         self._precompute_reference()
         self._alloc()
 
@@ -122,14 +130,30 @@ class TrackingEnv:
         the reference-root frame) and the reference-root rotation matrix."""
         lib = self.library
         q, p = lib.qpos[:, 3:7], lib.qpos[:, :3]
-        static = np.zeros((len(lib.qpos), 44))
-        static[:, :29] = lib.qpos[:, 7:] - self.default_pose
+        F = REF_FRAME
+        static = np.zeros((len(lib.qpos), F.size))
+        static[:, F["joint_pos"]] = lib.qpos[:, 7:] - self.default_pose
         prev = np.maximum(np.arange(len(q)) - 1, 0)    # a clip's first frame is never a "next" frame
-        static[:, 35:38] = quat_rotate_inv(q[prev], p - p[prev])
-        static[:, 41:44] = quat_rotate_inv(q, np.broadcast_to([0.0, 0.0, -1.0], p.shape))
+        static[:, F["root_step"]] = quat_rotate_inv(q[prev], p - p[prev])
+        static[:, F["gravity"]] = quat_rotate_inv(q, np.broadcast_to([0.0, 0.0, -1.0], p.shape))
         self._ref_static = static
         self._ref_root_mat = quat_to_matrix(q)
-        self._offs = np.arange(1, self.cfg.num_future_frames + 1)[None]
+        self._offs = np.arange(1, NUM_FUTURE_FRAMES + 1)[None]
+
+    def _link_mask(self, clip) -> np.ndarray:
+        """(K, nbody) bool: robot bodies allowed to touch each box slot of a clip."""
+        model = self.layout.model
+        mask = np.zeros((self.num_box_slots, model.nbody), bool)
+        for k, links in enumerate(clip.box_links):
+            for body in link_bodies(links):
+                mask[k, model.body(body).id] = True
+        return mask
+
+    def _place_boxes(self, i: int, c: int) -> None:
+        info = self.library.clips[c]
+        set_boxes(self.models[i], self.layout, info.box_center, info.box_half_size, info.box_quat)
+        self._slot_links[i] = self._clip_links[c]
+        self.box_clip[i] = c
 
     # --- physics ------------------------------------------------------------------------------
 
@@ -171,9 +195,16 @@ class TrackingEnv:
         b["acc"][i] = d.sensordata[L.torso_acc_sensor:L.torso_acc_sensor + 3]
         nc = d.ncon
         if nc:
-            count = np.bincount(self._geom_body[d.contact.geom[:nc].ravel()], minlength=len(L.undesired_body_mask))
-            b["undesired"][i] = np.count_nonzero(count[self._undesired_bodies])
+            geoms = d.contact.geom[:nc]                                   # (nc, 2)
+            bodies = self._geom_body[geoms]
+            count = np.bincount(bodies.ravel(), minlength=len(L.undesired_body_mask))
             b["foot"][i] = count[self.foot_body] > 0
+            # a body touching a box its own contacts made is not an undesired contact
+            slot = self._geom_slot[geoms[:, ::-1]]                         # slot of the other geom
+            allowed = (slot >= 0) & self._slot_links[i][np.maximum(slot, 0), bodies]
+            if allowed.any():
+                count = np.bincount(bodies[~allowed], minlength=len(L.undesired_body_mask))
+            b["undesired"][i] = np.count_nonzero(count[self._undesired_bodies])
         else:
             b["undesired"][i] = 0
             b["foot"][i] = False
@@ -188,11 +219,6 @@ class TrackingEnv:
         self._pending: dict = {}          # (lo, hi) -> physics futures of a group step in flight
 
     # --- reference ----------------------------------------------------------------------------
-
-    def _ref_at(self, offset: int):
-        idx = self.library.frame_index(self.clip, self.frame + offset)
-        lib = self.library
-        return idx, lib.body_pos[idx], lib.body_quat[idx]
 
     def _track_state(self, ids=None) -> TrackState:
         b, lib, L = self.buf, self.library, self.layout
@@ -236,45 +262,42 @@ class TrackingEnv:
         cfg, lib, b = self.cfg, self.library, self.buf
         sel = slice(None) if ids is None else ids
         clip, frame, mask = self.clip[sel], self.frame[sel], self.mask[sel]
-        n, f = len(clip), cfg.num_future_frames
+        F, n, f = REF_FRAME, len(clip), NUM_FUTURE_FRAMES
         raw = frame[:, None] + self._offs                                   # (n, f)
         last = (lib.clip_length[clip] - 1)[:, None]
         idx = lib.clip_start[clip][:, None] + np.minimum(raw, last)
         win = self._ref_static[idx]                                          # (n, f, 44) copy
-        win[..., 35:38] *= (raw <= last)[..., None]                          # repeated last frame: no step
+        win[..., F["root_step"]] *= (raw <= last)[..., None]                 # repeated last frame: no step
         mats = b["xmat"][sel].reshape(n, -1, 3, 3)
         root_r = mats[:, ANCHOR]                                             # anchor = root (pelvis)
         root_rt = np.swapaxes(root_r, 1, 2)
-        win[..., 29:35] = (root_rt[:, None] @ self._ref_root_mat[idx])[..., :2].reshape(n, f, 6)
+        win[..., F["root_rot6d"]] = (root_rt[:, None] @ self._ref_root_mat[idx])[..., :2].reshape(n, f, 6)
         root_pos = b["qpos"][sel, :3]
-        win[..., 38:41] = (lib.qpos[idx, :3] - root_pos[:, None]) @ root_r    # R^T v as row vectors
-        ref_clean = win.reshape(n, f * 44).astype(np.float32)
+        win[..., F["root_pos"]] = (lib.qpos[idx, :3] - root_pos[:, None]) @ root_r   # R^T v as row vectors
+        ref_clean = win.reshape(n, REF_DIM).astype(np.float32)
         ref = ref_clean.copy()
         if noise and cfg.randomize and cfg.ref_noise > 0:
             ref += dr.reference_noise(self.rng, ref.shape, cfg.ref_noise)
-        ref.reshape(n, f, 44)[mask, :, 38:41] = 0.0
+        ref.reshape(n, f, F.size)[mask, :, F["root_pos"]] = 0.0
         # privileged critic observation, blocks written in place
         a_pos = s.body_pos[:, ANCHOR]
         ref_rel_mats = quat_to_matrix(s.ref_body_quat_rel)
-        blocks = (
-            ref_clean,
-            (s.ref_body_pos[:, ANCHOR] - a_pos)[:, None] @ root_r,
-            (root_rt @ quat_to_matrix(s.ref_body_quat[:, ANCHOR]))[..., :2],
-            (s.body_pos - a_pos[:, None]) @ root_r,
-            (root_rt[:, None] @ mats)[..., :2],
-            (s.ref_body_pos_rel - a_pos[:, None]) @ root_r,
-            (root_rt[:, None] @ ref_rel_mats)[..., :2],
-            s.body_lin_vel @ root_r, s.body_ang_vel @ root_r,
-            b["qvel"][sel, None, :3] @ root_r,
-            self.history[sel],
-            np.stack([mask, self.gate[sel], self.friction[sel], b["foot"][sel, 0], b["foot"][sel, 1]], axis=-1),
-        )
-        critic = np.zeros((n, self.critic_dim), np.float32)
-        o = 0
-        for block in blocks:
-            k = block[0].size
-            critic[:, o:o + k] = block.reshape(n, k)
-            o += k
+        blocks = {
+            "ref_clean": ref_clean,
+            "anchor_pos_diff": (s.ref_body_pos[:, ANCHOR] - a_pos)[:, None] @ root_r,
+            "anchor_ori_diff": (root_rt @ quat_to_matrix(s.ref_body_quat[:, ANCHOR]))[..., :2],
+            "body_pos": (s.body_pos - a_pos[:, None]) @ root_r,
+            "body_ori": (root_rt[:, None] @ mats)[..., :2],
+            "ref_body_pos": (s.ref_body_pos_rel - a_pos[:, None]) @ root_r,
+            "ref_body_ori": (root_rt[:, None] @ ref_rel_mats)[..., :2],
+            "body_lin_vel": s.body_lin_vel @ root_r, "body_ang_vel": s.body_ang_vel @ root_r,
+            "root_lin_vel": b["qvel"][sel, None, :3] @ root_r,
+            "history": self.history[sel],
+            "mask": mask, "gate": self.gate[sel], "friction": self.friction[sel], "foot_contact": b["foot"][sel],
+        }
+        critic = np.zeros((n, CRITIC.size), np.float32)
+        for name, block in blocks.items():
+            critic[:, CRITIC[name]] = block.reshape(n, -1)
         return Observations(prop=prop, prev_action=self.prev_action[sel].astype(np.float32), ref=ref,
                             ref_clean=ref_clean, critic=critic)
 
@@ -335,9 +358,7 @@ class TrackingEnv:
             m, d = self.models[i], self.datas[i]
             c = clip[j]
             if self.box_clip[i] != c:
-                info = lib.clips[c]
-                set_boxes(m, L, info.box_center, info.box_half_size, info.box_quat)
-                self.box_clip[i] = c
+                self._place_boxes(i, c)
             mujoco.mj_resetData(m, d)
             d.qpos[:] = qpos[j]
             d.qvel[:] = qvel[j]
@@ -350,6 +371,8 @@ class TrackingEnv:
                 d.qpos[2] += 0.002 - low  # lowest collision point just touches the floor
             elif not lib.is_terrain[c] and low < 0.0:
                 d.qpos[2] -= low  # joint noise must not push a foot into the floor
+            elif lib.is_terrain[c]:
+                lift_out_of_contact(m, d, L.robot_geom_mask)  # nor into a box or the floor
             self.targets[i] = self.default_pose + self.joint_offset[i]
             d.ctrl[L.actuator_of_joint] = self.targets[i]
             mujoco.mj_forward(m, d)
@@ -465,20 +488,22 @@ class TrackingEnv:
         self.frame[sl] += 1
         self.episode_step[sl] += 1
         s = self._track_state(None if whole else sl)
+        cfg = self.cfg
         h_err, g_err = anchor_height_error(s), gravity_z_error(s)
-        gate = recovery_gate(h_err, g_err, self.thresholds.get("anchor_height", 0.25),
-                             self.thresholds.get("orientation", 0.8))
+        gate = recovery_gate(h_err, g_err, cfg.threshold("anchor_height"), cfg.threshold("orientation"),
+                             cfg.gate_height_width, cfg.gate_gravity_width)
         self.gate[sl] = gate
-        reward, terms = compute_rewards(s, self.reward_table, tuple(self.cfg.gated_rewards), gate, DT)
-        failed, parts = failures(s, self.thresholds)
-        self.recovered[sl] |= gate > self.cfg.recovered_gate
-        recovery_steps = int(round(self.cfg.recovery_seconds / DT))
-        failed = np.where(self.recovered[sl], failed, self.episode_step[sl] >= recovery_steps)
+        reward, terms = compute_rewards(s, cfg.rewards, gate, DT)
+        failed, parts = failures(s, cfg.terminations)
+        self.recovered[sl] |= gate > cfg.recovered_gate
+        recovery_steps = int(round(cfg.recovery_seconds / DT))
+        recovering = ~self.recovered[sl]
+        failed = np.where(recovering, self.episode_step[sl] >= recovery_steps, failed)
         sim_bad = ~np.isfinite(self.buf["qpos"][sl]).all(axis=1) | ~np.isfinite(reward)
         failed |= sim_bad
         reward = np.where(sim_bad, 0.0, reward).astype(np.float32)
-        truncated = ~failed & (time_out(self.episode_step[sl], self.max_steps) |
-                               clip_end(self.frame[sl], self.library.clip_length[self.clip[sl]] - 1))
+        ended_clip = clip_end(self.frame[sl], self.library.clip_length[self.clip[sl]] - 1)
+        truncated = ~failed & (time_out(self.episode_step[sl], self.max_steps) | ended_clip)
         self.episode_return[sl] += reward
         fail_ids = np.where(failed)[0] + lo
         self.sampler.update(self.clip[fail_ids], self.frame[fail_ids], decay=lo == 0)
@@ -493,7 +518,9 @@ class TrackingEnv:
             info["done_ids"] = local
             info["episode"] = {"return": self.episode_return[done].copy(),
                                "length": self.episode_step[done].copy(),
-                               "failed": failed[local].copy(), "clip": self.clip[done].copy()}
+                               "failed": failed[local].copy(), "clip": self.clip[done].copy(),
+                               "cause": self._end_causes(local, failed, parts, sim_bad, recovering,
+                                                          ended_clip)}
             self._update_fall_curriculum(done)
             self._reset_envs(done)
             prop_new = self._prop(done)
@@ -502,6 +529,17 @@ class TrackingEnv:
             for name in ("prop", "prev_action", "ref", "ref_clean", "critic"):
                 getattr(obs, name)[local] = getattr(new, name)
         return StepResult(obs=obs, reward=reward, terminated=failed, truncated=truncated, info=info)
+
+    def _end_causes(self, local, failed, parts, sim_bad, recovering, ended_clip) -> np.ndarray:
+        """Why each ending episode ended (one of `end_causes`): a non-finite state, an unrecovered
+        fallen start, the first failure row that fired (in table order), the clip's end, time-out."""
+        cause = np.where(ended_clip[local], "clip_end", "time_out").astype(object)
+        fail, rec = failed[local], recovering[local]
+        for name in reversed(list(parts)):
+            cause[fail & ~rec & parts[name][local]] = name
+        cause[fail & rec] = "recovery_timeout"
+        cause[sim_bad[local]] = "non_finite"
+        return cause.astype(str)
 
     def _update_fall_curriculum(self, done: np.ndarray) -> None:
         cfg = self.cfg
@@ -563,8 +601,7 @@ class TrackingEnv:
         for i, (m, dat) in enumerate(zip(self.models, self.datas)):
             c = int(self.box_clip[i])
             if c >= 0:
-                info = self.library.clips[c]
-                set_boxes(m, self.layout, info.box_center, info.box_half_size, info.box_quat)
+                self._place_boxes(i, c)
             mujoco.mj_setState(m, dat, np.asarray(d["physics"][i], np.float64), spec)
         self.started = bool(d["started"])
 

@@ -1,4 +1,5 @@
-"""Observation terms: small pure functions over batched arrays (quaternions w x y z).
+"""Observation terms: small pure functions over batched arrays (quaternions w x y z); the
+observation layout (names and sizes of every block) is ``wbc.layout``.
 
 Also holds the batched rotation helpers shared by rewards, terminations and the motion library.
 """
@@ -7,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from terrainforge.geometry import quat_to_matrix
+from wbc.layout import PROP
 
 # ---------------------------------------------------------------------------------------------
 # Batched rotation helpers (..., 4) quaternions w x y z, (..., 3, 3) matrices
@@ -44,12 +45,6 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def quat_rotate_inv(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     return quat_rotate(quat_conj(q), v)
-
-
-def quat_to_6d(q: np.ndarray) -> np.ndarray:
-    """First two columns of the rotation matrix, flattened (..., 6)."""
-    m = quat_to_matrix(q)
-    return m[..., :, :2].reshape(*q.shape[:-1], 6)
 
 
 def quat_angle(q: np.ndarray) -> np.ndarray:
@@ -103,57 +98,12 @@ def projected_gravity(root_quat: np.ndarray) -> np.ndarray:
 
 
 def proprioception(root_quat, base_ang_vel, torso_acc, joint_pos_rel, joint_vel) -> np.ndarray:
-    """s_t (N, 67): projected gravity 3, base angular velocity 3 (root frame), torso linear
-    acceleration 3 (accelerometer, torso IMU frame), joint positions 29 (relative to the default
-    pose), joint velocities 29."""
-    return np.concatenate([projected_gravity(root_quat), base_ang_vel, torso_acc,
-                           joint_pos_rel, joint_vel], axis=-1).astype(np.float32)
-
-
-def reference_window(ref_joint_rel: np.ndarray, ref_root_pos: np.ndarray, ref_root_quat: np.ndarray,
-                     prev_root_pos: np.ndarray, prev_root_quat: np.ndarray,
-                     robot_root_pos: np.ndarray, robot_root_quat: np.ndarray,
-                     mask: np.ndarray | None = None) -> np.ndarray:
-    """c_t (N, F*44) from F future reference frames. Per frame (44):
-
-    * 29 reference joint positions relative to the default pose,
-    * 6D rotation of the reference root relative to the robot root (R_robot^T R_ref),
-    * frame-to-frame reference root translation, in the previous reference root frame,
-    * reference root translation relative to the robot root, in the robot root frame
-      (zeroed where ``mask`` is True: the quantity needs global position, unavailable on hardware),
-    * gravity in the reference root frame.
-
-    Shapes: ref_joint_rel (N, F, 29); ref_root_pos/quat and prev_root_pos/quat (N, F, 3|4)
-    (prev = the frame before each one); robot root (N, 3|4); mask (N,) bool.
-    """
-    n, f = ref_root_pos.shape[:2]
-    rq = np.broadcast_to(robot_root_quat[:, None], (n, f, 4))
-    rel_rot = quat_to_6d(quat_mul(quat_conj(rq), ref_root_quat))
-    step = quat_rotate_inv(prev_root_quat, ref_root_pos - prev_root_pos)
-    rel_pos = quat_rotate_inv(rq, ref_root_pos - robot_root_pos[:, None])
-    if mask is not None:
-        rel_pos = np.where(mask[:, None, None], 0.0, rel_pos)
-    grav = quat_rotate_inv(ref_root_quat, np.broadcast_to(GRAVITY, (n, f, 3)))
-    frame = np.concatenate([ref_joint_rel, rel_rot, step, rel_pos, grav], axis=-1)
-    return frame.reshape(n, f * 44).astype(np.float32)
-
-
-ROOT_TRANSLATION_SLICE = slice(29 + 6 + 3, 29 + 6 + 3 + 3)  # within each 44-d frame
-
-
-def body_poses_in_frame(body_pos, body_quat, frame_pos, frame_quat) -> tuple[np.ndarray, np.ndarray]:
-    """Bodies (N, B, 3|4) expressed in a per-env frame (N, 3|4): positions (N, B, 3), 6D (N, B, 6)."""
-    fq = np.broadcast_to(frame_quat[:, None], body_quat.shape)
-    pos = quat_rotate_inv(fq, body_pos - frame_pos[:, None])
-    rot = quat_to_6d(quat_mul(quat_conj(fq), body_quat))
-    return pos, rot
-
-
-def critic_observation(blocks: list[np.ndarray], dim: int) -> np.ndarray:
-    """Concatenate (N, k) blocks and zero-pad to exactly `dim`."""
-    x = np.concatenate([b.reshape(b.shape[0], -1) for b in blocks], axis=-1)
-    if x.shape[1] > dim:
-        raise ValueError(f"critic blocks have {x.shape[1]} values, more than {dim}")
-    out = np.zeros((x.shape[0], dim), np.float32)
-    out[:, : x.shape[1]] = x
+    """s_t (N, PROP.size = 67) in the blocks of ``wbc.layout.PROP``: projected gravity, base
+    angular velocity (root frame), torso linear acceleration (accelerometer, torso IMU frame),
+    joint positions (relative to the default pose), joint velocities."""
+    values = {"projected_gravity": projected_gravity(root_quat), "root_ang_vel": base_ang_vel,
+              "torso_acc": torso_acc, "joint_pos": joint_pos_rel, "joint_vel": joint_vel}
+    out = np.empty((len(root_quat), PROP.size), np.float32)
+    for name in PROP.names:
+        out[:, PROP[name]] = values[name]
     return out

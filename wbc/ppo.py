@@ -12,6 +12,7 @@ Loss = surrogate + c_v * clipped value loss - c_e * entropy
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -43,17 +44,28 @@ class PPO:
     """One learner: collection with the KV cache, GAE, and the clipped sequence update."""
 
     def __init__(self, model: BehaviorWorldModel, critic: Critic, num_envs: int,
-                 cfg: PPOConfig | None = None, generator: torch.Generator | None = None):
+                 cfg: PPOConfig | None = None, generator: torch.Generator | None = None,
+                 device: str | torch.device = "cpu"):
         self.model, self.critic = model, critic
         self.cfg = cfg = cfg or PPOConfig()
         self.num_envs = num_envs
         self.generator = generator or torch.Generator().manual_seed(0)
         self.learning_rate = cfg.learning_rate
-        self.parameters = list(model.parameters()) + list(critic.parameters())
+        # Collection always runs the CPU model next to CPU MuJoCo. On another device the update
+        # trains a copy there (the learner), synchronized with the CPU model around each update;
+        # on the CPU the learner is the model itself.
+        self.device = torch.device(device)
+        if self.device.type == "cpu":
+            self.learner, self.learner_critic = model, critic
+        else:
+            self.learner = copy.deepcopy(model).to(self.device)
+            self.learner_critic = copy.deepcopy(critic).to(self.device)
+        learner = self.learner
+        self.parameters = list(learner.parameters()) + list(self.learner_critic.parameters())
         # log_std in its own group: with `std_learning_rate` > 0 it keeps that fixed rate instead
         # of following the KL-adapted one (see PPOConfig.std_learning_rate).
-        std_params = [model.log_std]
-        others = [p for p in self.parameters if p is not model.log_std]
+        std_params = [learner.log_std]
+        others = [p for p in self.parameters if p is not learner.log_std]
         self.optimizer = torch.optim.Adam([{"params": others}, {"params": std_params}], lr=self.learning_rate)
         self._set_learning_rates()
         self.storage = RolloutStorage(num_envs, cfg.num_steps, model.cfg)
@@ -143,7 +155,8 @@ class PPO:
     # -- update ----------------------------------------------------------------------------
     def evaluate(self, b: dict) -> dict:
         """Recompute a minibatch of whole segments: log-probs, entropy, values, world-model terms."""
-        m, t = self.model, self.storage.num_steps
+        m, t = self.learner, self.storage.num_steps
+        b = _to_device(b, self.device)
         z_all = m.encode(b["ref"])                                  # (n, T + 1, 64)
         z = z_all[:, :t]
         out = m.core_sequence(b["prop"][:, :t], b["prev_action"], z, b["prefix"],
@@ -151,14 +164,15 @@ class PPO:
         std = torch.exp(m.log_std).expand_as(out.action_mean)
         recon, z_cycle = m.reconstruction(z)
         alive = ~b["dones"]                                         # next-step terms: same episode
-        state_err = ((out.next_prop - b["prop"][:, 1:]) ** 2).mean(-1)
+        # the report's squared norm ||s_hat_{t+1} - s_{t+1}||^2: a sum over the 67 dimensions
+        state_err = ((out.next_prop - b["prop"][:, 1:]) ** 2).sum(-1)
         nll = -gmm_log_prob(z_all[:, 1:].detach(), out.gmm_logits, out.gmm_mean,
                             out.gmm_log_sigma) / m.cfg.latent_dim
         return {
             "log_prob": gaussian_log_prob(b["actions"], out.action_mean, std),
             "entropy": (0.5 + 0.5 * math.log(2 * math.pi) + torch.log(std)).sum(-1),
             "mean": out.action_mean, "std": std,
-            "value": self.critic(b["critic"]),
+            "value": self.learner_critic(b["critic"]),
             "recon": F.mse_loss(recon, b["ref_clean"]),
             "cycle": F.mse_loss(z_cycle, z),
             "state": _masked_mean(state_err, alive),
@@ -168,15 +182,24 @@ class PPO:
     def update(self) -> dict:
         """`num_epochs` passes of `num_minibatches` env-minibatches; returns mean statistics."""
         cfg = self.cfg
+        separate = self.learner is not self.model
+        if separate:                                # normalizer statistics moved during collection
+            self.learner.load_state_dict(self.model.state_dict())
+            self.learner_critic.load_state_dict(self.critic.state_dict())
         sums: dict[str, float] = {}
-        count = 0
-        for _ in range(cfg.num_epochs):
+        count, stopped, last_epoch_kl = 0, False, []
+        adaptive = cfg.schedule == "adaptive" and cfg.desired_kl > 0
+        for epoch in range(cfg.num_epochs):
             for b in self.storage.minibatches(cfg.num_minibatches, self.generator):
+                b = _to_device(b, self.device)
                 e = self.evaluate(b)
                 with torch.no_grad():
                     kl = gaussian_kl(b["action_mean"], b["action_std"], e["mean"], e["std"]).mean()
-                if cfg.schedule == "adaptive" and cfg.desired_kl > 0:
-                    self._adapt_learning_rate(kl.item())
+                if epoch == cfg.num_epochs - 1:
+                    last_epoch_kl.append(kl.item())
+                if adaptive and cfg.kl_stop_factor > 0 and kl.item() > cfg.kl_stop_factor * cfg.desired_kl:
+                    stopped = True          # this update has moved the policy far enough
+                    break
                 ratio = torch.exp(e["log_prob"] - b["log_probs"])
                 adv = b["advantages"]
                 surrogate = torch.max(-adv * ratio,
@@ -200,9 +223,19 @@ class PPO:
                 for k, v in stats.items():
                     sums[k] = sums.get(k, 0.0) + float(v.detach())
                 count += 1
+            if stopped:
+                break
         out = {k: v / max(count, 1) for k, v in sums.items()}
+        out["policy/update_kl"] = float(np.mean(last_epoch_kl)) if last_epoch_kl else kl.item()
+        out["policy/minibatch_steps"] = count
+        if adaptive:
+            # once per update, on the KL the whole update produced (see PPOConfig.schedule)
+            self._adapt_learning_rate(out["policy/update_kl"])
         out["policy/learning_rate"] = self.learning_rate
-        out["policy/action_std"] = float(torch.exp(self.model.log_std.detach()).mean())
+        out["policy/action_std"] = float(torch.exp(self.learner.log_std.detach()).mean())
+        if separate:
+            self.model.load_state_dict(self.learner.state_dict())
+            self.critic.load_state_dict(self.learner_critic.state_dict())
         return out
 
     def _adapt_learning_rate(self, kl: float) -> None:
@@ -237,6 +270,19 @@ class PPO:
         self.cache = KVCache.from_state_dict({k: v.clone() for k, v in d["cache"].items()})
         self.episode_start = d["episode_start"].clone()
         self.generator.set_state(d["generator"])
+
+
+def _to_device(batch: dict, device: torch.device) -> dict:
+    """A minibatch (tensors and its KV prefix) on `device` (no copy when it is already there)."""
+    out = {}
+    for k, v in batch.items():
+        if isinstance(v, KVCache):
+            v = v if v.k.device == device else KVCache(v.k.to(device), v.v.to(device), v.valid.to(device),
+                                                       v.pos.to(device))
+        else:
+            v = v.to(device)
+        out[k] = v
+    return out
 
 
 def _tensors(*arrays) -> tuple[torch.Tensor, ...]:

@@ -152,7 +152,7 @@ def ankle_joint_acceleration(s: TrackState) -> np.ndarray:
     return np.sum(a * a, -1)
 
 
-#: name -> function; a table row (name, weight, sigma or None) refers to these names.
+#: name -> function; a reward row (``wbc.config.RewardTerm``) refers to these names.
 REGISTRY: dict[str, Callable] = {
     "anchor_pos": anchor_position,
     "anchor_ori": anchor_orientation,
@@ -170,53 +170,28 @@ REGISTRY: dict[str, Callable] = {
     "ankle_joint_acc": ankle_joint_acceleration,
 }
 
-#: The report's table: (name, weight, sigma).
-DEFAULT_REWARDS: tuple[tuple[str, float, float | None], ...] = (
-    ("anchor_pos", 1.0, 0.30),
-    ("anchor_ori", 0.5, 0.40),
-    ("body_pos", 1.0, 0.30),
-    ("body_ori", 1.0, 0.40),
-    ("body_lin_vel", 1.0, 1.00),
-    ("body_ang_vel", 1.0, 3.14),
-    ("local_head_wrist_pos", 2.0, 0.10),
-    ("local_wrist_ori", 2.0, 0.30),
-    ("local_feet_pos", 1.0, 0.15),
-    ("action_rate", -1e-1, None),
-    ("joint_limit", -10.0, None),
-    ("undesired_contacts", -1e-1, None),
-    ("anti_shake_ang_vel", -5e-3, None),
-    ("ankle_joint_acc", -2.5e-6, None),
-)
-
-#: terms the recovery gate multiplies (precise tracking and the contact penalty; the anchor terms
-#: stay ungated and lead a fallen robot back up)
-DEFAULT_GATED: tuple[str, ...] = (
-    "body_pos", "body_ori", "body_lin_vel", "body_ang_vel", "local_head_wrist_pos",
-    "local_wrist_ori", "local_feet_pos", "undesired_contacts")
-
-
-def recovery_gate(anchor_height_err: np.ndarray, gravity_z_err: np.ndarray,
-                  height_thr: float = 0.25, gravity_thr: float = 0.8,
-                  height_width: float = 0.05, gravity_width: float = 0.1) -> np.ndarray:
+def recovery_gate(anchor_height_err: np.ndarray, gravity_z_err: np.ndarray, height_thr: float,
+                  gravity_thr: float, height_width: float, gravity_width: float) -> np.ndarray:
     """Smooth target-relative gate in [0, 1], exactly 1 at zero error: a logistic of how far the
-    anchor height error and the projected-gravity z error are from the termination thresholds,
-    normalized by its value at zero error."""
+    anchor height error and the projected-gravity z error are from their termination thresholds
+    (the ``anchor_height`` and ``orientation`` rows), normalized by its value at zero error."""
     def g(err, thr, width):
         raw = 1.0 / (1.0 + np.exp(-(thr - np.abs(err)) / width))
         return np.minimum(raw * (1.0 + np.exp(-thr / width)), 1.0)
     return g(anchor_height_err, height_thr, height_width) * g(gravity_z_err, gravity_thr, gravity_width)
 
 
-def compute_rewards(s: TrackState, table, gated: tuple[str, ...], gate: np.ndarray,
+def compute_rewards(s: TrackState, table, gate: np.ndarray,
                     dt: float) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Weighted sum times dt; returns the reward (N,) and each term's unweighted value."""
+    """Weighted sum of the table's rows (``RewardTerm``) times dt; returns the reward (N,) and
+    each term's unweighted value."""
     total = np.zeros(s.joint_pos.shape[0])
     terms = {}
-    for name, weight, sigma in table:
-        fn = REGISTRY[name]
-        value = fn(s, sigma) if sigma is not None else fn(s)
-        terms[name] = value.astype(np.float32)
-        if name in gated:
+    for row in table:
+        fn = REGISTRY[row.func]
+        value = fn(s, row.sigma) if row.sigma is not None else fn(s)
+        terms[row.func] = value.astype(np.float32)
+        if row.gated:
             value = value * gate
-        total += weight * value
+        total += row.weight * value
     return (total * dt).astype(np.float32), terms

@@ -20,9 +20,10 @@ import mujoco
 import numpy as np
 
 from terrainforge.motion import G1_JOINT_NAMES
+from terrainforge.replay import CONTACT_LINKS
 from terrainforge.robot import resolve_robot_path
+from wbc.layout import NUM_JOINTS, TRACKED_BODIES
 
-NUM_JOINTS = 29
 NATURAL_FREQ = 2.0 * np.pi * 10.0
 DAMPING_RATIO = 2.0
 PARK_Z = -50.0  # unused box slots sit this far below the floor
@@ -89,21 +90,21 @@ def default_joint_pose(name: str = "knees_bent") -> np.ndarray:
     return q
 
 
-#: tracked bodies (BeyondMimic's 14); the anchor is the root (pelvis), as in the report.
-TRACKED_BODIES: tuple[str, ...] = (
-    "pelvis", "left_hip_roll_link", "left_knee_link", "left_ankle_roll_link",
-    "right_hip_roll_link", "right_knee_link", "right_ankle_roll_link", "torso_link",
-    "left_shoulder_roll_link", "left_elbow_link", "left_wrist_yaw_link",
-    "right_shoulder_roll_link", "right_elbow_link", "right_wrist_yaw_link",
-)
 ANCHOR_BODY = "pelvis"
 HEAD_BODY, HEAD_OFFSET = "torso_link", np.array([0.0, 0.0, 0.43])  # the head collision sphere
 WRIST_BODIES = ("left_wrist_yaw_link", "right_wrist_yaw_link")
 FOOT_BODIES = ("left_ankle_roll_link", "right_ankle_roll_link")
 EE_BODIES = FOOT_BODIES + WRIST_BODIES
-#: bodies whose contacts are wanted (feet, hands); any other robot body touching is "undesired"
+#: bodies whose contacts are always wanted (feet, hands); other robot bodies touching the floor, a
+#: box or each other are "undesired", except on a box that their own contacts made (`box_link_mask`)
 ALLOWED_CONTACT_BODIES = FOOT_BODIES + WRIST_BODIES
 MASS_BODIES = ("torso_link",) + WRIST_BODIES
+
+
+def link_bodies(links) -> tuple[str, ...]:
+    """Robot bodies of terrainforge contact-link groups (``Primitive.links``, e.g. "left_shin")."""
+    wanted = set(links)
+    return tuple(body for body, group in CONTACT_LINKS.items() if group in wanted)
 
 
 @dataclass
@@ -132,7 +133,14 @@ def build_spec(robot: str | Path | None = None, num_box_slots: int = 8,
                keep_visual: bool = False) -> mujoco.MjSpec:
     """G1 + floor + K parked box slots + position actuators (joint order) + torso accelerometer."""
     spec = mujoco.MjSpec.from_file(str(resolve_robot_path(robot)))
-    spec.option.timestep = 0.005  # 200 Hz physics
+    # Solver as mjlab's G1 tracking task sets it: 200 Hz, implicit-in-velocity integration of the
+    # PD damping (explicit Euler takes kd * dt / I ~ 1.1-1.3 on the light ankle and wrist joints,
+    # at the edge of ringing), pyramidal cones, 10 solver / 20 line-search iterations.
+    spec.option.timestep = 0.005
+    spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.option.iterations = 10
+    spec.option.ls_iterations = 20
     # The box slots move per episode, but the world body's midphase BVH is built at compile time
     # from their parked poses: with midphase on, a moved box would be missed. The world has only
     # floor + K boxes, so the (cheap) broad phase alone is enough.
@@ -260,3 +268,30 @@ def lowest_collision_z(model: mujoco.MjModel, data: mujoco.MjData, geoms: np.nda
     z = np.where(capsule, c_z - np.abs(r[:, 2, 2]) * size[:, 1] - size[:, 0], z)
     z = np.where(box, c_z - np.einsum("gk,gk->g", np.abs(r[:, 2, :]), size), z)
     return float(z.min())
+
+
+def lift_out_of_contact(model: mujoco.MjModel, data: mujoco.MjData, robot_geom_mask: np.ndarray,
+                        clearance: float = 1e-3, max_rounds: int = 8) -> float:
+    """Raise the floating base until no robot collision geom penetrates the world (floor, boxes).
+
+    MuJoCo's narrow phase gives each penetrating pair's depth (``contact.dist < 0``); the base is
+    raised by the deepest one plus `clearance` and the test repeated (a lift can only reduce a
+    floor or box-top penetration; a box side may need another round). Returns the total lift (m).
+    Leaves `data` after `mj_kinematics` and collision detection at the new pose."""
+    lifted = 0.0
+    for _ in range(max_rounds):
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_collision(model, data)
+        nc = data.ncon
+        if not nc:
+            break
+        geoms = data.contact.geom[:nc]
+        robot = robot_geom_mask[geoms]
+        with_world = robot[:, 0] ^ robot[:, 1]          # robot vs floor/box, not self-contacts
+        depth = -data.contact.dist[:nc][with_world]
+        if not len(depth) or depth.max() <= 0.0:
+            break
+        dz = float(depth.max()) + clearance
+        data.qpos[2] += dz
+        lifted += dz
+    return lifted

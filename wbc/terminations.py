@@ -20,15 +20,15 @@ def gravity_z_error(s: TrackState) -> np.ndarray:
     return projected_gravity(s.ref_body_quat[:, ANCHOR])[:, 2] - projected_gravity(s.body_quat[:, ANCHOR])[:, 2]
 
 
-def bad_anchor_height(s: TrackState, threshold: float = 0.25) -> np.ndarray:
+def bad_anchor_height(s: TrackState, threshold: float) -> np.ndarray:
     return np.abs(anchor_height_error(s)) > threshold
 
 
-def bad_orientation(s: TrackState, threshold: float = 0.8) -> np.ndarray:
+def bad_orientation(s: TrackState, threshold: float) -> np.ndarray:
     return np.abs(gravity_z_error(s)) > threshold
 
 
-def bad_end_effector_height(s: TrackState, threshold: float = 0.25) -> np.ndarray:
+def bad_end_effector_height(s: TrackState, threshold: float) -> np.ndarray:
     err = s.ref_body_pos_rel[:, EES, 2] - s.body_pos[:, EES, 2]
     return np.any(np.abs(err) > threshold, axis=-1)
 
@@ -40,8 +40,9 @@ FAILURES = {
 }
 
 
-def failures(s: TrackState, thresholds: dict[str, float]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    parts = {name: FAILURES[name](s, thr) for name, thr in thresholds.items()}
+def failures(s: TrackState, table) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Rows ``wbc.config.TerminationTerm`` -> (any failure (N,), {func: (N,) bool})."""
+    parts = {row.func: FAILURES[row.func](s, row.threshold) for row in table}
     any_fail = np.zeros(s.joint_pos.shape[0], bool)
     for v in parts.values():
         any_fail |= v

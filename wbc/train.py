@@ -10,7 +10,7 @@ Layout of a run directory::
     runs/g1/checkpoints/iter_000050.pt every --save-every iterations
     runs/g1/log.csv                    one row per iteration
     runs/g1/tb/                        TensorBoard events (when tensorboard is installed)
-    runs/g1/config.json                the run's TrainConfig
+    runs/g1/config.json                the run's TrainConfig (model, PPO and env: reward table too)
 """
 
 from __future__ import annotations
@@ -50,8 +50,9 @@ class Trainer:
         np.random.seed(cfg.seed)
         self.model = BehaviorWorldModel(cfg.model)
         self.critic = Critic(cfg.model)
+        self.device = resolve_device(getattr(cfg, "device", "cpu"), log)
         self.ppo = PPO(self.model, self.critic, env.num_envs, cfg.ppo,
-                       torch.Generator().manual_seed(cfg.seed))
+                       torch.Generator().manual_seed(cfg.seed), device=self.device)
         self.iteration = 0
         self.total_steps = 0
         self.episodes: dict[str, deque] = {"return": deque(maxlen=100), "length": deque(maxlen=100)}
@@ -71,6 +72,7 @@ class Trainer:
         torch.set_num_threads(max(1, int(getattr(self.cfg, "collect_torch_threads", torch_threads))))
         t0 = time.perf_counter()
         reward_sum, terms = 0.0, {}
+        causes = dict.fromkeys(getattr(env, "end_causes", ()), 0)
 
         def absorb(result):
             nonlocal reward_sum
@@ -80,6 +82,8 @@ class Trainer:
             episode = result.info.get("episode") or {}
             self.episodes["return"].extend(np.asarray(episode.get("return", []), float).tolist())
             self.episodes["length"].extend(np.asarray(episode.get("length", []), float).tolist())
+            for cause in episode.get("cause", ()):
+                causes[cause] = causes.get(cause, 0) + 1
 
         try:
             self._rollout(groups, absorb)
@@ -92,6 +96,8 @@ class Trainer:
         stats = {"collect/seconds": seconds, "collect/steps_per_s": steps / seconds,
                  "reward/mean_step": reward_sum / steps}
         stats.update({f"reward_terms/{k}": v / steps for k, v in terms.items()})
+        # which termination ended the episodes of this iteration (counts per cause)
+        stats.update({f"episode_end/{k}": float(v) for k, v in causes.items()})
         return stats
 
     def _rollout(self, groups, absorb) -> None:
@@ -284,7 +290,22 @@ class _progress:
 
 # ------------------------------------------------------------------------------ entry points --
 
-def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int):
+def resolve_device(device: str, log: Callable[[str], None] = print) -> str:
+    """The torch device of the model update: "cpu", or "cuda" where a CUDA GPU is present (with a
+    one-line note and "cpu" where none is)."""
+    device = str(device or "cpu")
+    if device.startswith("cuda"):
+        if torch.cuda.is_available():
+            return device
+        log(f"note: --device {device}: no CUDA GPU available to torch {torch.__version__}; "
+            f"training on the CPU")
+        return "cpu"
+    if device != "cpu":
+        raise TrainError(f"--device must be cpu or cuda, not {device!r}")
+    return device
+
+
+def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int, env_cfg=None):
     """The real TrackingEnv over a Parquet dataset, with user-readable errors."""
     path = Path(data)
     if not path.exists():
@@ -298,7 +319,7 @@ def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int):
         raise TrainError(str(error)) from error
     if library.num_clips == 0:
         raise TrainError(f"{path}: the dataset holds no clips")
-    return TrackingEnv(library, num_envs, seed=seed, num_threads=num_threads)
+    return TrackingEnv(library, num_envs, cfg=env_cfg, seed=seed, num_threads=num_threads)
 
 
 def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
@@ -306,12 +327,15 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
           seed: int | None = None, num_threads: int = 2, save_every: int = 50, quiet: bool = False,
           env_factory: Callable | None = None, log: Callable[[str], None] = print,
           model_overrides: dict | None = None, ppo_overrides: dict | None = None,
-          env_groups: int | None = None) -> Trainer:
+          env_groups: int | None = None, env_overrides: dict | None = None,
+          device: str | None = None) -> Trainer:
     """Train (or with `resume`, continue) a run in `out` up to `iterations` iterations in total.
 
-    `model_overrides` / `ppo_overrides` replace fields of the preset's ModelConfig / PPOConfig
-    (new runs only; a resumed run keeps its own configuration); `env_groups` likewise sets
-    `TrainConfig.env_groups` (split-batch collection).
+    `model_overrides` / `ppo_overrides` / `env_overrides` replace fields of the preset's
+    ModelConfig / PPOConfig / EnvConfig (new runs only; a resumed run keeps its own configuration);
+    `env_groups` likewise sets `TrainConfig.env_groups` (split-batch collection). `device`
+    ("cpu" or "cuda") is where the model update runs (collection stays on the CPU); a resumed run
+    may change it.
     `env_factory(num_envs, seed, num_threads)` replaces the real env (tests use a fake one).
     Returns the `Trainer` after the run.
     """
@@ -328,7 +352,8 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
             raise TrainError(f"--resume: the run has {cfg.num_envs} envs, not {num_envs}")
         if seed is not None and seed != cfg.seed:
             raise TrainError(f"--resume: the run was seeded with {cfg.seed}, not {seed}")
-        cfg = replace(cfg, iterations=iterations, num_threads=num_threads, save_every=save_every)
+        cfg = replace(cfg, iterations=iterations, num_threads=num_threads, save_every=save_every,
+                      device=device or cfg.device)
     else:
         try:
             cfg = preset(preset_name, num_envs=num_envs or TrainConfig.num_envs, iterations=iterations,
@@ -338,15 +363,19 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
         std = (model_overrides or {}).get("init_noise_std", 1.0)
         if not (std > 0 and np.isfinite(std)):
             raise TrainError(f"--init-std must be a positive number, not {std}")
-        cfg = replace(cfg, model=replace(cfg.model, **(model_overrides or {})),
-                      ppo=replace(cfg.ppo, **(ppo_overrides or {})))
+        try:
+            cfg = replace(cfg, model=replace(cfg.model, **(model_overrides or {})),
+                          ppo=replace(cfg.ppo, **(ppo_overrides or {})),
+                          env=replace(cfg.env, **(env_overrides or {})), device=device or "cpu")
+        except (TypeError, ValueError) as error:
+            raise TrainError(f"bad configuration override: {error}") from error
         if env_groups is not None:
             cfg = replace(cfg, env_groups=int(env_groups))
         if (out / CHECKPOINT).exists():
             raise TrainError(f"{out} already holds a run; pass --resume to continue it or choose "
                              f"another --out")
     if env_factory is None:
-        env = make_env(data, cfg.num_envs, cfg.seed, num_threads)
+        env = make_env(data, cfg.num_envs, cfg.seed, num_threads, cfg.env)
     else:
         env = env_factory(cfg.num_envs, cfg.seed, num_threads)
     trainer = Trainer(env, cfg, out, quiet=quiet, log=log)

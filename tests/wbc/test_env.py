@@ -13,7 +13,9 @@ from terrainforge.dataset import ClipRecord, Primitive
 from wbc.config import EnvConfig
 from wbc.data import MotionLibrary
 from wbc.env import TrackingEnv
-from wbc.rewards import DEFAULT_REWARDS, compute_rewards
+from wbc.config import REWARDS
+from wbc.layout import PROP, REF_FRAME
+from wbc.rewards import compute_rewards
 from wbc.robot_sim import build_scene, default_joint_pose, lowest_collision_z, set_boxes
 
 QUIET = EnvConfig(randomize=False, reset_pos_noise=0.0, reset_yaw_noise=0.0, reset_joint_noise=0.0,
@@ -49,13 +51,13 @@ def test_observation_shapes(lib):
 def test_noiseless_reset_tracks_exactly(lib):
     env = TrackingEnv(lib, 3, QUIET, seed=0)
     env.reset()
-    total, terms = compute_rewards(env._track_state(), DEFAULT_REWARDS, (), np.ones(3), env.dt)
-    for name, _, sigma in DEFAULT_REWARDS:
-        if sigma is not None:
-            np.testing.assert_allclose(terms[name], 1.0, atol=1e-5, err_msg=name)
+    total, terms = compute_rewards(env._track_state(), REWARDS, np.ones(3), env.dt)
+    for row in REWARDS:
+        if row.sigma is not None:
+            np.testing.assert_allclose(terms[row.func], 1.0, atol=1e-5, err_msg=row.func)
     obs = env.reset()
     np.testing.assert_allclose(obs.ref, obs.ref_clean)  # no noise, no mask
-    np.testing.assert_allclose(obs.prop[:, 9:38], 0.0, atol=1e-6)  # joints at the default pose
+    np.testing.assert_allclose(obs.prop[:, PROP["joint_pos"]], 0.0, atol=1e-6)  # joints at the default pose
 
 
 def test_step_info_and_reward_terms(lib):
@@ -63,7 +65,7 @@ def test_step_info_and_reward_terms(lib):
     env.reset()
     r = env.step(np.zeros((2, 29)))
     assert r.reward.shape == (2,) and r.reward.dtype == np.float32
-    assert set(r.info["reward_terms"]) == {n for n, _, _ in DEFAULT_REWARDS}
+    assert set(r.info["reward_terms"]) == {row.func for row in REWARDS}
     assert r.terminated.dtype == bool and r.truncated.dtype == bool
 
 
@@ -181,10 +183,9 @@ def test_mask_zeroes_root_translation_and_noise_is_bounded(lib):
     cfg = replace(EnvConfig(), mask_prob=1.0)
     env = TrackingEnv(lib, 3, cfg, seed=0)
     obs = env.step(np.zeros((3, 29))).obs if env.reset() is not None else None
-    ref = obs.ref.reshape(3, 10, 44)
-    clean = obs.ref_clean.reshape(3, 10, 44)
-    np.testing.assert_array_equal(ref[:, :, 38:41], 0.0)
-    assert np.abs(clean[:, :, 38:41]).max() > 0 or True  # may be ~0 for a standing clip
-    keep = np.ones(44, bool); keep[38:41] = False
+    ref = obs.ref.reshape(3, -1, REF_FRAME.size)
+    clean = obs.ref_clean.reshape(3, -1, REF_FRAME.size)
+    np.testing.assert_array_equal(ref[:, :, REF_FRAME["root_pos"]], 0.0)
+    keep = np.ones(REF_FRAME.size, bool); keep[REF_FRAME["root_pos"]] = False
     diff = np.abs(ref[:, :, keep] - clean[:, :, keep])
     assert diff.max() <= 0.05 + 1e-6 and diff.max() > 0.01

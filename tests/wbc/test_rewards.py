@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+import mujoco
 import numpy as np
 import pytest
 
 from terrainforge.dataset import ClipRecord
 from wbc import rewards as R
+from wbc.config import REWARDS, EnvConfig
 from wbc.data import MotionLibrary
 from wbc.observations import axis_angle_quat, quat_mul
 from wbc.robot_sim import default_joint_pose
 
-TRACKING = {name: sigma for name, _, sigma in R.DEFAULT_REWARDS if sigma is not None}
-PENALTIES = [name for name, _, sigma in R.DEFAULT_REWARDS if sigma is None]
+TRACKING = {row.func: row.sigma for row in REWARDS if row.sigma is not None}
+PENALTIES = [row.func for row in REWARDS if row.sigma is None]
 
 
 @pytest.fixture(scope="module")
@@ -111,19 +113,48 @@ def test_penalties_known_values(pose):
 
 def test_total_reward_is_weighted_sum_times_dt(pose):
     s = state(pose)
-    total, terms = R.compute_rewards(s, R.DEFAULT_REWARDS, R.DEFAULT_GATED, np.ones(3), 0.02)
-    expect = 0.02 * sum(w for _, w, sigma in R.DEFAULT_REWARDS if sigma is not None)
+    total, terms = R.compute_rewards(s, REWARDS, np.ones(3), 0.02)
+    expect = 0.02 * sum(row.weight for row in REWARDS if row.sigma is not None)
     np.testing.assert_allclose(total, expect, rtol=1e-6)
-    assert set(terms) == {n for n, _, _ in R.DEFAULT_REWARDS}
-    gated, _ = R.compute_rewards(s, R.DEFAULT_REWARDS, R.DEFAULT_GATED, np.zeros(3), 0.02)
-    ungated = 0.02 * sum(w for n, w, sigma in R.DEFAULT_REWARDS if sigma is not None and n not in R.DEFAULT_GATED)
+    assert set(terms) == {row.func for row in REWARDS}
+    gated, _ = R.compute_rewards(s, REWARDS, np.zeros(3), 0.02)
+    ungated = 0.02 * sum(row.weight for row in REWARDS if row.sigma is not None and not row.gated)
     np.testing.assert_allclose(gated, ungated, rtol=1e-6)
 
 
 def test_recovery_gate_smooth_and_exact_at_zero():
-    assert R.recovery_gate(np.array(0.0), np.array(0.0)) == 1.0
+    cfg = EnvConfig()
+    h_thr, g_thr = cfg.threshold("anchor_height"), cfg.threshold("orientation")
+
+    def gate(h, g):
+        return R.recovery_gate(h, g, h_thr, g_thr, cfg.gate_height_width, cfg.gate_gravity_width)
+    assert gate(np.array(0.0), np.array(0.0)) == 1.0
     h = np.linspace(0.0, 0.8, 50)
-    g = R.recovery_gate(h, np.zeros_like(h))
+    g = gate(h, np.zeros_like(h))
     assert np.all(np.diff(g) <= 1e-12) and g[-1] < 1e-3
-    assert R.recovery_gate(np.array(0.25), np.array(0.0)) == pytest.approx(0.5, abs=0.01)
-    assert R.recovery_gate(np.array(0.0), np.array(1.5)) < 1e-2  # lying down: gravity z off by ~1
+    assert gate(np.array(h_thr), np.array(0.0)) == pytest.approx(0.5, abs=0.01)   # at the termination
+    assert gate(np.array(0.0), np.array(1.5)) < 1e-2  # lying down: gravity z off by ~1
+
+
+def test_gate_follows_the_termination_rows():
+    """The recovery gate is 0.5 at whatever threshold the termination table holds (one source)."""
+    from dataclasses import replace
+
+    from wbc.config import TerminationTerm
+    from wbc.data import MotionLibrary
+    from wbc.env import TrackingEnv
+    q = np.zeros((100, 36), np.float32)
+    q[:, 2], q[:, 3], q[:, 7:] = 0.76, 1.0, default_joint_pose()
+    lib = MotionLibrary.from_records([ClipRecord("s", "s", q, 0.0, "none")])
+    cfg = replace(EnvConfig(randomize=False, fall_prob=0.0, reset_pos_noise=0.0, reset_yaw_noise=0.0,
+                            reset_joint_noise=0.0),
+                  terminations=(TerminationTerm("anchor_height", 0.4), TerminationTerm("orientation", 0.8)))
+    env = TrackingEnv(lib, 1, cfg, seed=0, num_threads=1)
+    env.reset()
+    env.datas[0].qpos[2] -= 0.4                           # anchor 0.4 m below the reference
+    mujoco.mj_forward(env.models[0], env.datas[0])
+    env._gather_one(0)
+    env.frame[:] -= 1                                     # _finish_range advances the frame
+    env.episode_step[:] -= 1
+    r = env._finish_range(0, 1)
+    assert r.info["gate"][0] == pytest.approx(0.5, abs=0.02)
