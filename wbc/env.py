@@ -20,7 +20,7 @@ from wbc.data import DT, AdaptiveSampler, MotionLibrary
 from wbc.layout import CRITIC, HISTORY, NUM_FUTURE_FRAMES, PROP, REF_DIM, REF_FRAME
 from wbc.observations import (
     axis_angle_quat, cross, proprioception, quat_mul, quat_rotate, quat_rotate_inv, yaw_of, yaw_quat)
-from wbc.rewards import ANCHOR, TrackState, compute_rewards, recovery_gate
+from wbc.rewards import ANCHOR, TrackState, body_position_error, compute_rewards, recovery_gate
 from wbc.robot_sim import (
     FOOT_BODIES, build_scene, copy_model, default_joint_pose, lift_out_of_contact, link_bodies,
     lowest_collision_z, set_boxes)
@@ -61,7 +61,9 @@ class TrackingEnv:
     critic_dim = CRITIC.size
 
     def __init__(self, library: MotionLibrary, num_envs: int, cfg: EnvConfig | None = None,
-                 seed: int = 0, num_threads: int = 2):
+                 seed: int = 0, num_threads: int = 2, sampler=None):
+        """`sampler` replaces the adaptive start sampler (same interface: ``sample(rng, n)``,
+        ``update(...)``, ``state_dict()``); evaluation uses fixed starts (``wbc.evaluate``)."""
         self.cfg = cfg = cfg or EnvConfig()
         self.library = library
         self.num_envs = n = int(num_envs)
@@ -87,7 +89,7 @@ class TrackingEnv:
         mid = 0.5 * (L.joint_lower + L.joint_upper)
         half = 0.5 * (L.joint_upper - L.joint_lower) * cfg.soft_joint_limit_factor
         self.soft_lower, self.soft_upper = mid - half, mid + half
-        self.sampler = AdaptiveSampler(library, cfg.terrain_prob, cfg.sampler_alpha, cfg.sampler_uniform)
+        self.sampler = sampler or AdaptiveSampler(library, cfg.terrain_prob, cfg.sampler_alpha, cfg.sampler_uniform)
         self.max_steps = int(round(cfg.episode_seconds / DT))
         self.end_causes = tuple(r.func for r in cfg.terminations) + EXTRA_END_CAUSES
         self.foot_body = np.array([L.model.body(b).id for b in FOOT_BODIES])
@@ -512,7 +514,8 @@ class TrackingEnv:
         obs = self._observe(s, prop, ids=None if whole else sl)   # rows of envs that end now are their final obs
         local = np.where(failed | truncated)[0]
         done = local + lo
-        info: dict = {"reward_terms": terms, "terminations": parts, "gate": gate.astype(np.float32)}
+        info: dict = {"reward_terms": terms, "terminations": parts, "gate": gate.astype(np.float32),
+                      "mpkpe": body_position_error(s)}
         if len(done):
             info["final_obs"] = obs[local]
             info["done_ids"] = local

@@ -122,6 +122,12 @@ def local_feet_position(s: TrackState, sigma: float) -> np.ndarray:
     return kernel(_mean_sq(p_ref - p), sigma)
 
 
+def body_position_error(s: TrackState) -> np.ndarray:
+    """(N,) MPKPE: mean over the tracked bodies of the position error (m) against the reference
+    re-anchored to the robot's anchor x, y and yaw (the error ``body_pos`` rewards)."""
+    return np.mean(np.linalg.norm(s.ref_body_pos_rel - s.body_pos, axis=-1), axis=-1)
+
+
 # --- penalties (non-negative magnitudes; weights are negative) --------------------------------
 
 def action_rate(s: TrackState) -> np.ndarray:

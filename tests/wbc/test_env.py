@@ -189,3 +189,89 @@ def test_mask_zeroes_root_translation_and_noise_is_bounded(lib):
     keep = np.ones(REF_FRAME.size, bool); keep[REF_FRAME["root_pos"]] = False
     diff = np.abs(ref[:, :, keep] - clean[:, :, keep])
     assert diff.max() <= 0.05 + 1e-6 and diff.max() > 0.01
+
+
+def test_scene_uses_mjlab_solver_settings():
+    """mjlab's G1 tracking task: 200 Hz, implicitfast (PD damping implicit in velocity), pyramidal
+    cones, 10 solver and 20 line-search iterations."""
+    opt = build_scene().model.opt
+    assert opt.timestep == 0.005
+    assert opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    assert (opt.iterations, opt.ls_iterations) == (10, 20)
+
+
+def test_every_episode_end_names_its_cause(lib):
+    """info["episode"]["cause"]: the failure row that fired, the clip end, an unrecovered fall."""
+    from wbc.config import TerminationTerm
+    strict = replace(QUIET, terminations=(TerminationTerm("anchor_height", 0.25),
+                                          TerminationTerm("orientation", 0.8),
+                                          TerminationTerm("ee_height", 1e-4)))
+    env = TrackingEnv(MotionLibrary.from_records([standing()]), 3, strict, seed=0, num_threads=1)
+    env.reset()
+    r = env.step(np.zeros((3, 29)))               # the PD sag alone moves a wrist by 0.1 mm
+    assert r.terminated.all() and list(r.info["episode"]["cause"]) == ["ee_height"] * 3
+    assert set(env.end_causes) >= {"anchor_height", "orientation", "ee_height", "clip_end", "time_out",
+                                   "recovery_timeout", "non_finite"}
+    short = TrackingEnv(MotionLibrary.from_records([standing("short", 12)]), 2, QUIET, seed=0, num_threads=1)
+    short.reset()
+    causes = []
+    for _ in range(12):
+        r = short.step(np.zeros((2, 29)))
+        causes += list(r.info.get("episode", {}).get("cause", []))
+    assert causes and set(causes) == {"clip_end"}
+    fallen = TrackingEnv(MotionLibrary.from_records([standing(frames=400)]), 2,
+                         replace(QUIET, fall_prob=1.0, fall_inclination_start=1.5, recovery_seconds=0.1),
+                         seed=0, num_threads=1)
+    fallen.reset()
+    for _ in range(5):
+        r = fallen.step(np.zeros((2, 29)))
+    assert list(r.info["episode"]["cause"]) == ["recovery_timeout"] * 2
+
+
+def _box(center, half, links=()):
+    return Primitive(center=np.asarray(center, float), half_size=np.asarray(half, float),
+                     quat=np.array([1.0, 0, 0, 0]), category="box", links=tuple(links))
+
+
+def test_box_pool_is_sized_from_the_data():
+    """Real stairs have 10-13 treads: a clip with more primitives than the default 8 slots trains."""
+    treads = [_box([1.0 + 0.3 * k, 0.0, 0.05 + 0.1 * k], [0.15, 0.5, 0.05 + 0.1 * k]) for k in range(11)]
+    env = TrackingEnv(MotionLibrary.from_records([standing("stairs", 60, treads)]), 2, QUIET, seed=0,
+                      num_threads=1)
+    env.reset()
+    assert len(env.layout.box_geoms) == 11
+    for i in range(2):
+        np.testing.assert_allclose(env.models[i].geom_pos[env.layout.box_geoms], [t.center for t in treads])
+    env.step(np.zeros((2, 29)))
+
+
+def test_terrain_reset_lifts_the_robot_out_of_the_boxes():
+    """A terrain clip whose reference feet sit 2 cm inside its box (and reset noise on the joints)
+    starts with no robot geom inside the box or the floor."""
+    top = 0.3
+    record = standing("t", 100, [BIG_BOX], z=0.76 + top - 0.02)
+    env = TrackingEnv(MotionLibrary.from_records([record]), 3, replace(QUIET, reset_joint_noise=0.1),
+                      seed=0, num_threads=1)
+    env.reset()
+    for m, d in zip(env.models, env.datas):
+        mujoco.mj_collision(m, d)
+        robot = env.layout.robot_geom_mask[d.contact.geom[:d.ncon]]
+        world = robot[:, 0] ^ robot[:, 1]
+        assert d.ncon == 0 or d.contact.dist[:d.ncon][world].min() > -1e-4
+
+
+def test_links_that_made_a_primitive_may_touch_it():
+    """A seat made by the pelvis and hips: their contacts with it are not undesired contacts
+    (they still are with a box made by the feet)."""
+    counts = {}
+    for links in (("pelvis", "left_hip", "right_hip"), ("left_foot", "right_foot")):
+        record = standing("seat", 60, [_box([0.0, 0.0, 0.45], [0.3, 0.3, 0.3], links)])
+        env = TrackingEnv(MotionLibrary.from_records([record]), 1, QUIET, seed=0, num_threads=1)
+        env.reset()
+        m, d = env.models[0], env.datas[0]
+        d.qpos[:] = record.qpos[0]            # pelvis and hips inside the seat box
+        mujoco.mj_forward(m, d)
+        env._gather_one(0)
+        counts[links[0]] = int(env.buf["undesired"][0])
+    assert counts["left_foot"] >= 2 and counts["pelvis"] <= counts["left_foot"] - 2, counts

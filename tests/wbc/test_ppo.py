@@ -114,3 +114,43 @@ def test_ppo_improves_trivial_task():
     assert last > first + 0.05, (first, last)
     assert errors[-1] < 0.5 * errors[0], errors
     assert torch.exp(ppo.model.log_std).mean() < 1.0
+
+
+def test_learning_rate_is_adapted_once_per_update_on_the_update_kl():
+    """The rate is constant within an update (no saw-tooth down to lr_min: per-minibatch
+    adaptation on the KL to the rollout policy, which only grows within an update, ended every
+    update at the floor) and moves by lr_factor on the update's KL afterwards."""
+    env = FakeTrackingEnv(num_envs=8, seed=0, episode_length=48)
+    ppo = _learner(8, num_steps=8, learning_rate=1e-3)
+    obs = env.reset()
+    rates = [ppo.learning_rate]
+    for _ in range(4):
+        obs, _ = _rollout(ppo, env, obs)
+        before = ppo.learning_rate
+        stats = ppo.update()
+        assert stats["policy/mean_learning_rate"] == pytest.approx(before, rel=1e-6)   # constant inside
+        kl, cfg = stats["policy/update_kl"], ppo.cfg
+        expect = before / cfg.lr_factor if kl > 2 * cfg.desired_kl else (
+            before * cfg.lr_factor if kl < cfg.desired_kl / 2 else before)
+        assert ppo.learning_rate == pytest.approx(min(max(expect, cfg.lr_min), cfg.lr_max))
+        rates.append(ppo.learning_rate)
+    assert min(rates) > 10 * ppo.cfg.lr_min, rates
+
+
+def test_state_loss_is_the_squared_norm_over_dimensions():
+    """The report's lambda_state ||s_hat_{t+1} - s_{t+1}||^2: a sum over the 67 dimensions (a mean
+    made it 67x weaker), averaged over the steps whose episode goes on."""
+    env = FakeTrackingEnv(num_envs=4, seed=1, episode_length=5)
+    ppo = _learner(4, num_steps=6)
+    _rollout(ppo, env, env.reset())
+    b = ppo.storage.minibatch(torch.arange(4))
+    with torch.no_grad():
+        e = ppo.evaluate(b)
+        m = ppo.model
+        z = m.encode(b["ref"])[:, :6]
+        out = m.core_sequence(b["prop"][:, :6], b["prev_action"], z, b["prefix"], b["episode_start"],
+                              b["positions"])
+    sq = ((out.next_prop - b["prop"][:, 1:]) ** 2).sum(-1)
+    alive = ~b["dones"]
+    assert b["dones"].any()
+    torch.testing.assert_close(e["state"], sq[alive].mean())

@@ -126,6 +126,9 @@ def test_wbc_train_tiny_on_standing_clip(tmp_path):
     assert result.exit_code == 0, result.output
     policy = load_policy(tmp_path / "run")
     assert policy.model.cfg.width == 64
+    header = next(csv.reader(open(tmp_path / "run" / "log.csv")))
+    for cause in ("anchor_height", "orientation", "ee_height", "clip_end", "time_out", "recovery_timeout"):
+        assert f"episode_end/{cause}" in header          # which termination ended the episodes
 
 
 @needs_env
@@ -233,3 +236,35 @@ def test_missing_tensorboard_is_skipped_with_a_note(tmp_path, monkeypatch):
           env_factory=_fake, log=notes.append)
     assert any("TensorBoard logging off" in n for n in notes)
     assert (tmp_path / "log.csv").exists() and not (tmp_path / "tb").exists()
+
+
+def test_config_json_records_the_env_tables(tmp_path):
+    """EnvConfig is part of TrainConfig: a run's config.json holds its reward and termination rows
+    and reads back equal (resume rebuilds the env from it)."""
+    import json
+
+    from wbc.config import REWARDS, TERMINATIONS, TrainConfig
+    _run(tmp_path, 1)
+    d = json.loads((tmp_path / "config.json").read_text())
+    rows = d["env"]["rewards"]
+    assert [r["func"] for r in rows] == [r.func for r in REWARDS]
+    assert {r["func"]: r["gated"] for r in rows}["body_pos"] is True
+    assert [r["threshold"] for r in d["env"]["terminations"]] == [t.threshold for t in TERMINATIONS]
+    assert TrainConfig.from_dict(d) == TrainConfig.from_dict(TrainConfig.from_dict(d).to_dict())
+    assert TrainConfig.from_dict(d).env.rewards == REWARDS
+
+
+def test_device_cuda_falls_back_to_cpu_with_one_line(tmp_path):
+    notes = []
+    trainer = train(None, tmp_path, preset_name="tiny", num_envs=4, iterations=1, num_threads=1, quiet=True,
+                    env_factory=_fake, log=notes.append, device="cuda")
+    if torch.cuda.is_available():
+        assert trainer.ppo.learner.log_std.device.type == "cuda"
+        assert next(trainer.model.parameters()).device.type == "cpu"      # collection stays on the CPU
+    else:
+        assert [n for n in notes if "--device cuda" in n] == [
+            f"note: --device cuda: no CUDA GPU available to torch {torch.__version__}; training on the CPU"]
+        assert trainer.ppo.learner is trainer.model
+    with pytest.raises(TrainError, match="--device"):
+        train(None, tmp_path / "x", preset_name="tiny", num_envs=4, iterations=1, num_threads=1, quiet=True,
+              env_factory=_fake, log=notes.append, device="tpu")

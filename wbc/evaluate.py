@@ -1,0 +1,105 @@
+"""Tracking evaluation: a policy's deterministic rollouts on chosen clips from fixed start frames.
+
+    from wbc.evaluate import evaluate_tracking
+    m = evaluate_tracking(model, library, steps=100)    # {"mpkpe_mm": ..., "success": ..., ...}
+
+Every clip gets `starts_per_clip` rollouts started at evenly spaced frames; each runs up to
+`steps` control steps (fewer when the clip ends first) with the action mean (no exploration
+noise), randomization and reset noise off. A rollout is not restarted after a failure: its
+remaining frames count as failed. Reported:
+
+* ``mpkpe_mm``: mean per-keypoint position error over the 14 tracked links (mm), against the
+  reference re-anchored to the robot's anchor x, y and yaw (``wbc.rewards.body_position_error``),
+  over the frames before each rollout's failure;
+* ``success``: share of the rollouts' frames within the success thresholds. The report's success
+  criterion (base/torso deviation beyond a threshold, or a fall) gives no figures; we take the
+  failure termination rows of the env config as the thresholds: a frame is within them when none
+  has fired on it or on an earlier frame of its rollout.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from wbc.config import EnvConfig
+from wbc.data import MotionLibrary
+from wbc.model import BehaviorWorldModel, TrackingPolicy
+
+
+class FixedStarts:
+    """Start sampler with the `AdaptiveSampler` interface that hands out (clip, frame) pairs in a
+    fixed cycle: env resets are deterministic and cover every start."""
+
+    def __init__(self, starts: list[tuple[int, int]]):
+        self.starts = list(starts)
+        self.next = 0
+
+    def sample(self, rng, n: int) -> tuple[np.ndarray, np.ndarray]:
+        idx = (self.next + np.arange(n)) % len(self.starts)
+        self.next = int((self.next + n) % len(self.starts))
+        pairs = np.array([self.starts[i] for i in idx], np.int64).reshape(n, 2)
+        return pairs[:, 0], pairs[:, 1]
+
+    def update(self, *args, **kwargs) -> None:
+        pass
+
+    def state_dict(self) -> dict:
+        return {"next": self.next}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.next = int(d["next"])
+
+
+def evaluation_config(cfg: EnvConfig | None = None) -> EnvConfig:
+    """The env config of an evaluation: the training config without randomization, reset noise
+    or fallen starts (same rewards, terminations and simulation)."""
+    return replace(cfg or EnvConfig(), randomize=False, reset_pos_noise=0.0, reset_yaw_noise=0.0,
+                   reset_joint_noise=0.0, fall_prob=0.0)
+
+
+def evaluate_tracking(model: BehaviorWorldModel, library: MotionLibrary, steps: int = 100,
+                      starts_per_clip: int = 2, cfg: EnvConfig | None = None,
+                      num_threads: int = 1) -> dict:
+    """Deterministic rollouts of `model` on every clip of `library` (see the module docstring).
+
+    Returns ``mpkpe_mm``, ``success`` (share of frames), ``survived`` (mean steps before failure
+    or the rollout's end) and ``frames`` (rollout frames evaluated)."""
+    from wbc.env import TrackingEnv
+    if steps < 1 or starts_per_clip < 1:
+        raise ValueError(f"steps ({steps}) and starts_per_clip ({starts_per_clip}) must be >= 1")
+    starts = []
+    for c in range(library.num_clips):
+        last = int(library.clip_length[c]) - 2
+        for k in range(starts_per_clip):
+            starts.append((c, int(round(last * k / starts_per_clip))))
+    env = TrackingEnv(library, len(starts), evaluation_config(cfg), seed=0, num_threads=num_threads,
+                      sampler=FixedStarts(starts))
+    policy = TrackingPolicy(copy.deepcopy(model), filter_commands=False, deterministic=True)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        obs = env.reset()
+        policy.reset(num_envs=env.num_envs)
+        # frames each rollout would run without a failure: up to `steps`, or to its clip's end
+        planned = np.array([min(steps, int(library.clip_length[c]) - 1 - f) for c, f in starts])
+        running = np.ones(env.num_envs, bool)       # no failure yet and the clip has not ended
+        error_sum, alive = 0.0, np.zeros(env.num_envs, np.int64)
+        for _ in range(steps):
+            result = env.step(policy.act(obs.prop, obs.prev_action, obs.ref))
+            ok = running & ~result.terminated
+            error_sum += float(result.info["mpkpe"][ok].sum())
+            alive += ok
+            running &= ~(result.terminated | result.truncated)
+            obs = result.obs
+            if not running.any():
+                break
+    finally:
+        torch.set_num_threads(threads)
+        env.close()
+    return {"mpkpe_mm": 1000.0 * error_sum / max(int(alive.sum()), 1),
+            "success": float(alive.sum() / planned.sum()), "survived": float(alive.mean()),
+            "frames": int(planned.sum())}
