@@ -15,7 +15,8 @@ success thresholds. Criteria (printed, exit status 1 when one fails):
 * mean step reward of the last tenth positive.
 
 Writes `<out>/learning.csv` (one row per iteration, evaluation columns where evaluated) and the
-curves `<out>/learning.png` (copied to docs/learning.png, or docs/learning_quick.png with --quick).
+curves `<out>/learning.png` (copied to docs/learning.png, or docs/learning_quick.png with --quick,
+when no --out is given).
 """
 
 from __future__ import annotations
@@ -75,9 +76,12 @@ def run(args) -> int:
     held_lib = MotionLibrary.from_records(held_records)
     cfg = preset("tiny", num_envs=args.envs, iterations=args.iterations, seed=args.seed,
                  num_threads=args.threads)
+    if args.init_std is not None:
+        cfg = replace(cfg, model=replace(cfg.model, init_noise_std=args.init_std))
     env = TrackingEnv(train_lib, cfg.num_envs, cfg.env, seed=cfg.seed, num_threads=args.threads)
     trainer = Trainer(env, cfg, quiet=True)
     print(f"learning benchmark: tiny preset, {args.envs} envs, {args.iterations} iterations, "
+          f"initial action std {cfg.model.init_noise_std}, "
           f"training clips {[c.clip_id for c in train_lib.clips]}, held out {held_lib.clips[0].clip_id}",
           flush=True)
 
@@ -86,8 +90,7 @@ def run(args) -> int:
         for name, lib in (("train", train_lib), ("held_out", held_lib)):
             m = evaluate_tracking(trainer.model, lib, steps=args.eval_steps, starts_per_clip=args.starts,
                                   cfg=cfg.env, num_threads=args.threads)
-            row.update({f"{name}_mpkpe_mm": m["mpkpe_mm"], f"{name}_success": m["success"],
-                        f"{name}_survived": m["survived"]})
+            row.update({f"{name}_mpkpe_mm": m["mpkpe_mm"], f"{name}_success": m["success"]})
         print(f"  eval @ {iteration:4d}: MPKPE train {row['train_mpkpe_mm']:6.1f} mm  held-out "
               f"{row['held_out_mpkpe_mm']:6.1f} mm | success train {row['train_success']:.3f}  held-out "
               f"{row['held_out_success']:.3f}", flush=True)
@@ -111,7 +114,7 @@ def run(args) -> int:
     env.close()
     _write_csv(out / "learning.csv", rows)
     png = _plot(out / "learning.png", rows, args)
-    if png is not None:
+    if png is not None and args.copy_to_docs:
         target = ROOT / "docs" / ("learning_quick.png" if args.quick else "learning.png")
         shutil.copyfile(png, target)
         print(f"curves: {target.relative_to(ROOT)}")
@@ -199,6 +202,7 @@ def main(argv=None) -> int:
     p.add_argument("--starts", type=int, default=2, help="evaluation start frames per clip")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--init-std", type=float, default=None, help="initial action std (default: the model's 1.0)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     quick = {"envs": 32, "iterations": 60, "eval_every": 10, "eval_steps": 100}
@@ -206,6 +210,7 @@ def main(argv=None) -> int:
     for k, v in (quick if args.quick else full).items():
         if getattr(args, k) is None:
             setattr(args, k, v)
+    args.copy_to_docs = args.out is None           # a run into its own --out leaves docs/ alone
     if args.out is None:
         args.out = str(ROOT / "runs" / ("learning_quick" if args.quick else "learning"))
     if not (MOTIONS / "g1_moves").is_dir():

@@ -310,6 +310,9 @@ class EnvConfig:
         Reward table (function, weight, sigma, gated); defaults are the report's (``REWARDS``).
     terminations : tuple of TerminationTerm
         Failure terminations (function, threshold); ``TERMINATIONS`` by default.
+    terminate_on_failure : bool, default True
+        False: the failure rows are still evaluated (``info["terminations"]``, the gate) but do
+        not end episodes (evaluation rollouts that go on after a fall).
     gate_height_width, gate_gravity_width : float, default 0.05, 0.1
         Widths of the recovery gate's logistic around the anchor-height and orientation
         termination thresholds.
@@ -354,6 +357,7 @@ class EnvConfig:
     default_pose: str = "knees_bent"
     rewards: tuple = REWARDS
     terminations: tuple = TERMINATIONS
+    terminate_on_failure: bool = True
     gate_height_width: float = 0.05
     gate_gravity_width: float = 0.1
     soft_joint_limit_factor: float = 0.9
@@ -402,11 +406,14 @@ class EnvConfig:
                 raise ValueError(f"termination row {row!r}: expected a TerminationTerm naming one of "
                                  f"{sorted(FAILURES)}")
 
-    def threshold(self, func: str) -> float:
-        """The threshold of termination row `func` (the recovery gate reads its own from here)."""
+    def threshold(self, func: str, default: float | None = None) -> float:
+        """The threshold of termination row `func` (the recovery gate reads its own from here);
+        `default` when the table has no such row (KeyError when no default is given)."""
         for row in self.terminations:
             if row.func == func:
                 return float(row.threshold)
+        if default is not None:
+            return float(default)
         raise KeyError(f"no termination row {func!r} in {[r.func for r in self.terminations]}")
 
     def to_dict(self) -> dict:

@@ -492,8 +492,9 @@ class TrackingEnv:
         s = self._track_state(None if whole else sl)
         cfg = self.cfg
         h_err, g_err = anchor_height_error(s), gravity_z_error(s)
-        gate = recovery_gate(h_err, g_err, cfg.threshold("anchor_height"), cfg.threshold("orientation"),
-                             cfg.gate_height_width, cfg.gate_gravity_width)
+        # a table without the row leaves that error out of the gate (infinite threshold)
+        gate = recovery_gate(h_err, g_err, cfg.threshold("anchor_height", np.inf),
+                             cfg.threshold("orientation", np.inf), cfg.gate_height_width, cfg.gate_gravity_width)
         self.gate[sl] = gate
         reward, terms = compute_rewards(s, cfg.rewards, gate, DT)
         failed, parts = failures(s, cfg.terminations)
@@ -501,6 +502,8 @@ class TrackingEnv:
         recovery_steps = int(round(cfg.recovery_seconds / DT))
         recovering = ~self.recovered[sl]
         failed = np.where(recovering, self.episode_step[sl] >= recovery_steps, failed)
+        if not cfg.terminate_on_failure:
+            failed = np.zeros_like(failed)
         sim_bad = ~np.isfinite(self.buf["qpos"][sl]).all(axis=1) | ~np.isfinite(reward)
         failed |= sim_bad
         reward = np.where(sim_bad, 0.0, reward).astype(np.float32)

@@ -5,16 +5,17 @@
 
 Every clip gets `starts_per_clip` rollouts started at evenly spaced frames; each runs up to
 `steps` control steps (fewer when the clip ends first) with the action mean (no exploration
-noise), randomization and reset noise off. A rollout is not restarted after a failure: its
-remaining frames count as failed. Reported:
+noise), randomization and reset noise off, and failures that do not end the rollout
+(``terminate_on_failure=False``): a robot that falls stays down and keeps being measured.
+Reported over all the rollouts' frames:
 
 * ``mpkpe_mm``: mean per-keypoint position error over the 14 tracked links (mm), against the
-  reference re-anchored to the robot's anchor x, y and yaw (``wbc.rewards.body_position_error``),
-  over the frames before each rollout's failure;
-* ``success``: share of the rollouts' frames within the success thresholds. The report's success
-  criterion (base/torso deviation beyond a threshold, or a fall) gives no figures; we take the
-  failure termination rows of the env config as the thresholds: a frame is within them when none
-  has fired on it or on an earlier frame of its rollout.
+  reference re-anchored to the robot's anchor x, y and yaw (``wbc.rewards.body_position_error``);
+  a fall counts with the error of the fallen robot, so staying up is part of tracking;
+* ``success``: share of frames within the success thresholds. The report's success criterion
+  (base/torso deviation beyond a threshold, or a fall) gives no figures; we take the failure
+  termination rows of the env config as the thresholds: a frame is within them when no row has
+  fired on it or on an earlier frame of its rollout.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def evaluation_config(cfg: EnvConfig | None = None) -> EnvConfig:
     """The env config of an evaluation: the training config without randomization, reset noise
     or fallen starts (same rewards, terminations and simulation)."""
     return replace(cfg or EnvConfig(), randomize=False, reset_pos_noise=0.0, reset_yaw_noise=0.0,
-                   reset_joint_noise=0.0, fall_prob=0.0)
+                   reset_joint_noise=0.0, fall_prob=0.0, terminate_on_failure=False)
 
 
 def evaluate_tracking(model: BehaviorWorldModel, library: MotionLibrary, steps: int = 100,
@@ -66,8 +67,7 @@ def evaluate_tracking(model: BehaviorWorldModel, library: MotionLibrary, steps: 
                       num_threads: int = 1) -> dict:
     """Deterministic rollouts of `model` on every clip of `library` (see the module docstring).
 
-    Returns ``mpkpe_mm``, ``success`` (share of frames), ``survived`` (mean steps before failure
-    or the rollout's end) and ``frames`` (rollout frames evaluated)."""
+    Returns ``mpkpe_mm``, ``success`` (share of frames) and ``frames`` (frames evaluated)."""
     from wbc.env import TrackingEnv
     if steps < 1 or starts_per_clip < 1:
         raise ValueError(f"steps ({steps}) and starts_per_clip ({starts_per_clip}) must be >= 1")
@@ -84,22 +84,26 @@ def evaluate_tracking(model: BehaviorWorldModel, library: MotionLibrary, steps: 
     try:
         obs = env.reset()
         policy.reset(num_envs=env.num_envs)
-        # frames each rollout would run without a failure: up to `steps`, or to its clip's end
+        # frames each rollout runs: up to `steps`, or to its clip's end
         planned = np.array([min(steps, int(library.clip_length[c]) - 1 - f) for c, f in starts])
-        running = np.ones(env.num_envs, bool)       # no failure yet and the clip has not ended
-        error_sum, alive = 0.0, np.zeros(env.num_envs, np.int64)
+        running = np.ones(env.num_envs, bool)       # the clip has not ended
+        within = np.ones(env.num_envs, bool)        # no failure row has fired yet
+        error_sum, frames, ok_frames = 0.0, 0, 0
         for _ in range(steps):
             result = env.step(policy.act(obs.prop, obs.prev_action, obs.ref))
-            ok = running & ~result.terminated
-            error_sum += float(result.info["mpkpe"][ok].sum())
-            alive += ok
-            running &= ~(result.terminated | result.truncated)
+            fired = np.zeros(env.num_envs, bool)
+            for value in result.info["terminations"].values():
+                fired |= value
+            within &= ~fired
+            error_sum += float(result.info["mpkpe"][running].sum())
+            frames += int(running.sum())
+            ok_frames += int((running & within).sum())
+            running &= ~result.truncated
             obs = result.obs
             if not running.any():
                 break
+        assert frames == planned.sum()
     finally:
         torch.set_num_threads(threads)
         env.close()
-    return {"mpkpe_mm": 1000.0 * error_sum / max(int(alive.sum()), 1),
-            "success": float(alive.sum() / planned.sum()), "survived": float(alive.mean()),
-            "frames": int(planned.sum())}
+    return {"mpkpe_mm": 1000.0 * error_sum / frames, "success": ok_frames / frames, "frames": frames}

@@ -275,3 +275,24 @@ def test_links_that_made_a_primitive_may_touch_it():
         env._gather_one(0)
         counts[links[0]] = int(env.buf["undesired"][0])
     assert counts["left_foot"] >= 2 and counts["pelvis"] <= counts["left_foot"] - 2, counts
+
+
+def test_evaluation_rollouts_measure_falls_instead_of_ending():
+    """terminate_on_failure=False (evaluation): the failure rows still report, episodes go on;
+    evaluate_tracking counts every frame of its fixed-start rollouts."""
+    import torch
+
+    from wbc.config import TerminationTerm, preset
+    from wbc.evaluate import evaluate_tracking
+    from wbc.model import BehaviorWorldModel
+    cfg = replace(QUIET, terminate_on_failure=False,
+                  terminations=(TerminationTerm("ee_height", 1e-4),))
+    env = TrackingEnv(MotionLibrary.from_records([standing()]), 2, cfg, seed=0, num_threads=1)
+    env.reset()
+    r = env.step(np.zeros((2, 29)))
+    assert r.info["terminations"]["ee_height"].all() and not r.terminated.any()
+    torch.manual_seed(0)
+    lib = MotionLibrary.from_records([standing(frames=40), standing("b", 30)])
+    m = evaluate_tracking(BehaviorWorldModel(preset("tiny").model), lib, steps=25, starts_per_clip=2)
+    assert m["frames"] == 25 + 20 + 25 + 15        # clip ends cut the later starts' rollouts
+    assert 0.0 <= m["success"] <= 1.0 and 0.0 < m["mpkpe_mm"] < 2000.0
