@@ -133,9 +133,6 @@ class MotionLibrary:
         frame = np.clip(frame, 0, self.clip_length[clip] - 1)
         return self.clip_start[clip] + frame
 
-    def num_bins(self, clip: int) -> int:
-        return int(np.ceil(self.clip_length[clip] / FPS))
-
 
 def _angular_velocity(quat: np.ndarray) -> np.ndarray:
     """(T, B, 4) world quaternions -> (T, B, 3) world angular velocity by central differences."""

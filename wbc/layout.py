@@ -50,9 +50,6 @@ class Layout:
     def names(self) -> tuple[str, ...]:
         return tuple(n for n, _ in self.blocks)
 
-    def sizes(self) -> dict[str, int]:
-        return dict(self.blocks)
-
 
 #: proprioception s_t (the report's 67)
 PROP = Layout(("projected_gravity", 3), ("root_ang_vel", 3), ("torso_acc", 3),

@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wbc.layout import ACTION_DIM, CRITIC, PROP, REF_DIM
+
 
 @dataclass
 class Observations:
@@ -32,7 +34,7 @@ class StepResult:
 
 
 class FakeTrackingEnv:
-    num_actions, prop_dim, ref_dim, critic_dim = 29, 67, 440, 1756
+    num_actions, prop_dim, ref_dim, critic_dim = ACTION_DIM, PROP.size, REF_DIM, CRITIC.size
     resumes_episodes = True       # state_dict holds the whole episode state: resume is exact
 
     def __init__(self, library=None, num_envs: int = 8, cfg=None, seed: int = 0, num_threads: int = 1,

@@ -296,3 +296,14 @@ def test_evaluation_rollouts_measure_falls_instead_of_ending():
     m = evaluate_tracking(BehaviorWorldModel(preset("tiny").model), lib, steps=25, starts_per_clip=2)
     assert m["frames"] == 25 + 20 + 25 + 15        # clip ends cut the later starts' rollouts
     assert 0.0 <= m["success"] <= 1.0 and 0.0 < m["mpkpe_mm"] < 2000.0
+
+
+def test_observation_layout_tables_give_the_report_sizes_and_the_env_fills_them(lib):
+    from wbc.layout import CRITIC, REF_DIM
+    assert (PROP.size, REF_FRAME.size, REF_DIM, CRITIC.size) == (67, 44, 440, 1756)
+    env = TrackingEnv(lib, 2, QUIET, seed=0, num_threads=1)
+    obs = env.reset()
+    np.testing.assert_array_equal(obs.critic[:, CRITIC["ref_clean"]], obs.ref_clean)
+    np.testing.assert_array_equal(obs.critic[:, CRITIC["padding"]], 0.0)
+    np.testing.assert_allclose(obs.prop[:, PROP["projected_gravity"]], [[0, 0, -1]] * 2, atol=1e-6)
+    np.testing.assert_array_equal(obs.critic[:, CRITIC["history"]].reshape(2, 10, -1)[:, -1, :PROP.size], obs.prop)

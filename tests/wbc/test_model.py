@@ -8,6 +8,7 @@ torch = pytest.importorskip("torch")
 
 from wbc.config import PRESETS, ModelConfig  # noqa: E402
 from wbc.fsq import fsq_codes, fsq_quantize  # noqa: E402
+from wbc.layout import ACTION_DIM, PROP, REF_DIM  # noqa: E402
 from wbc.model import (BehaviorWorldModel, KVCache, TrackingPolicy, command_filter,  # noqa: E402
                        gmm_log_prob, segment_positions, sequence_mask)
 
@@ -180,7 +181,7 @@ def test_tracking_policy_runs_and_resets():
     policy = TrackingPolicy(model)
     policy.reset(num_envs=3)
     for i in range(5):
-        a = policy.act(torch.randn(3, 67), torch.zeros(3, 29), torch.randn(3, 440))
+        a = policy.act(torch.randn(3, PROP.size), torch.zeros(3, ACTION_DIM), torch.randn(3, REF_DIM))
         assert a.shape == (3, 29)
         if i == 2:
             policy.reset(torch.tensor([True, False, False]))
@@ -193,7 +194,7 @@ def test_tracking_policy_filters_with_previous_prediction_except_first_step():
     policy = TrackingPolicy(model, radius=0.5)          # tight radius: commands get retracted
     policy.reset(num_envs=2)
     g = torch.Generator().manual_seed(1)
-    inputs = [(torch.randn(2, 67, generator=g), torch.zeros(2, 29), 3 * torch.randn(2, 440, generator=g))
+    inputs = [(torch.randn(2, PROP.size, generator=g), torch.zeros(2, ACTION_DIM), 3 * torch.randn(2, REF_DIM, generator=g))
               for _ in range(3)]
     policy.act(*inputs[0])
     assert policy.last_retracted is None                 # first step: no prediction, unfiltered

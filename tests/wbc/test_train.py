@@ -50,8 +50,9 @@ def test_checkpoints_logs_and_load_policy(tmp_path):
     assert (tmp_path / "tb").is_dir()
     policy = load_policy(tmp_path / "checkpoint.pt")
     policy.reset(num_envs=2)
-    action = policy.act(np.zeros((2, 67), np.float32), np.zeros((2, 29), np.float32),
-                        np.zeros((2, 440), np.float32))
+    from wbc.layout import ACTION_DIM, PROP, REF_DIM
+    action = policy.act(np.zeros((2, PROP.size), np.float32), np.zeros((2, ACTION_DIM), np.float32),
+                        np.zeros((2, REF_DIM), np.float32))
     assert action.shape == (2, 29) and np.isfinite(action).all()
     with pytest.raises(TrainError):
         _run(tmp_path, 3)                                   # existing run without --resume
