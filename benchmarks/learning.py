@@ -205,8 +205,8 @@ def main(argv=None) -> int:
     p.add_argument("--init-std", type=float, default=None, help="initial action std (default: the model's 1.0)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
-    quick = {"envs": 32, "iterations": 100, "eval_every": 10, "eval_steps": 100}
-    full = {"envs": 64, "iterations": 150, "eval_every": 15, "eval_steps": 150}
+    quick = {"envs": 32, "iterations": 400, "eval_every": 40, "eval_steps": 100}
+    full = {"envs": 64, "iterations": 500, "eval_every": 50, "eval_steps": 150}
     for k, v in (quick if args.quick else full).items():
         if getattr(args, k) is None:
             setattr(args, k, v)
