@@ -6,7 +6,7 @@
 Training clips: three flat G1 Moves clips (../shared/data/motions/g1_moves, 60 fps) and one
 terrain clip (examples/motions/step_up_box), all annotated with `terrainforge annotate` first;
 held out: a fourth G1 Moves clip. Every `--eval-every` iterations the current policy is rolled
-out deterministically (wbc.evaluate: fixed starts, no randomization) on the training clips and on
+out deterministically (wbc.tracking_check: fixed starts, no randomization) on the training clips and on
 the held-out clip: MPKPE over the 14 tracked links (mm) and the share of frames within the
 success thresholds. Criteria (printed, exit status 1 when one fails):
 
@@ -66,7 +66,7 @@ def run(args) -> int:
     from wbc.config import preset
     from wbc.data import MotionLibrary
     from wbc.env import TrackingEnv
-    from wbc.evaluate import evaluate_tracking
+    from wbc.tracking_check import evaluate_tracking
     from wbc.train import Trainer
 
     out = Path(args.out)

@@ -63,7 +63,7 @@ class TrackingEnv:
     def __init__(self, library: MotionLibrary, num_envs: int, cfg: EnvConfig | None = None,
                  seed: int = 0, num_threads: int = 2, sampler=None):
         """`sampler` replaces the adaptive start sampler (same interface: ``sample(rng, n)``,
-        ``update(...)``, ``state_dict()``); evaluation uses fixed starts (``wbc.evaluate``)."""
+        ``update(...)``, ``state_dict()``); evaluation uses fixed starts (``wbc.tracking_check``)."""
         self.cfg = cfg = cfg or EnvConfig()
         self.library = library
         self.num_envs = n = int(num_envs)

@@ -283,7 +283,7 @@ def test_evaluation_rollouts_measure_falls_instead_of_ending():
     import torch
 
     from wbc.config import TerminationTerm, preset
-    from wbc.evaluate import evaluate_tracking
+    from wbc.tracking_check import evaluate_tracking
     from wbc.model import BehaviorWorldModel
     cfg = replace(QUIET, terminate_on_failure=False,
                   terminations=(TerminationTerm("ee_height", 1e-4),))

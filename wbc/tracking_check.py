@@ -1,6 +1,6 @@
 """Tracking evaluation: a policy's deterministic rollouts on chosen clips from fixed start frames.
 
-    from wbc.evaluate import evaluate_tracking
+    from wbc.tracking_check import evaluate_tracking
     m = evaluate_tracking(model, library, steps=100)    # {"mpkpe_mm": ..., "success": ..., ...}
 
 Every clip gets `starts_per_clip` rollouts started at evenly spaced frames; each runs up to
