@@ -28,9 +28,9 @@ import torch
 from torch import nn
 
 from wbc.model import BehaviorWorldModel, command_filter, rotary
-from wbc.observations import ROOT_TRANSLATION_SLICE
+from wbc.layout import REF_FRAME
 
-FRAME = 44
+FRAME = REF_FRAME.size
 DEFAULT_RADIUS = 3.0
 
 #: names of the step's inputs and outputs (the ONNX graph's, in this order)
@@ -43,7 +43,7 @@ def deployment_ref_mask(num_frames: int = 10) -> np.ndarray:
     """(num_frames * 44,) float32: 1 where the deployed policy sees the value, 0 on the masked
     reference-root translation."""
     m = np.ones((num_frames, FRAME), np.float32)
-    m[:, ROOT_TRANSLATION_SLICE] = 0.0
+    m[:, REF_FRAME["root_pos"]] = 0.0
     return m.reshape(-1)
 
 

@@ -29,7 +29,7 @@ from torch import nn
 
 from wbc.config import ModelConfig
 from wbc.fsq import fsq_quantize
-from wbc.observations import ROOT_TRANSLATION_SLICE
+from wbc.layout import REF_FRAME
 
 LOG_2PI = math.log(2.0 * math.pi)
 
@@ -455,7 +455,7 @@ class TrackingPolicy:
         prop, prev_action, ref = (torch.as_tensor(x, dtype=torch.float32) for x in (prop, prev_action, ref))
         # deployment mode (docs/wbc-eval.md): the robot's global position is unknown on hardware
         ref = ref.clone()
-        ref.view(ref.shape[0], -1, 44)[..., ROOT_TRANSLATION_SLICE] = 0.0
+        ref.view(ref.shape[0], -1, REF_FRAME.size)[..., REF_FRAME["root_pos"]] = 0.0
         if self.cache is None:
             self.reset(num_envs=prop.shape[0])
         prop_n, ref_n = self.model.normalize(prop, ref)
