@@ -49,7 +49,9 @@ def bench(out: str = typer.Option("bench", "--out", "-o", help="Folder for repor
           seed: int = typer.Option(0, "--seed", help="Seed of the scene instances (same seed, same report)."),
           instances: int = typer.Option(None, "--instances", help="Instances per family (default 20; --quick 2)."),
           family: list[str] = typer.Option(None, "--family", help="Only these scene families (repeatable)."),
-          no_real: bool = typer.Option(False, "--no-real", help="Skip the real flat clips."),
+          no_real: bool = typer.Option(False, "--no-real", help="Skip the real clips (flat and with known supports)."),
+          real: list[str] = typer.Option(None, "--real", help="Also score this folder of real clips with supports.json (repeatable)."),
+          real_only: bool = typer.Option(False, "--real-only", help="Only the real clips with known supports (about a minute)."),
           no_plots: bool = typer.Option(False, "--no-plots", help="Skip the PNG plots."),
           workers: int = typer.Option(None, "--workers", help="Worker processes (default min(2, cores))."),
           quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar or table.")):
@@ -57,7 +59,8 @@ def bench(out: str = typer.Option("bench", "--out", "-o", help="Folder for repor
     from terrainforge.bench.run import BenchConfig, run_bench
     run_bench(BenchConfig(out=out, quick=quick, seed=seed, instances=instances,
                           families=tuple(family) if family else None, real=not no_real,
-                          plots=not no_plots, workers=workers, quiet=quiet))
+                          plots=not no_plots, workers=workers, quiet=quiet,
+                          real_dirs=tuple(real or ()), real_only=real_only))
 
 
 @terrainforge_app.command()

@@ -16,6 +16,7 @@ import numpy as np
 
 from terrainforge.contact import Contacts
 from terrainforge.fit import BoxFit
+from terrainforge.links import FEET, SEAT_LINKS, SUPPORT_LINKS
 
 CLIP_PRIORITY = ("stairs", "chair", "box", "other")
 
@@ -34,8 +35,6 @@ class CategorizeParams:
     backrest_reach: float = 0.5
 
 
-SEAT_LINKS = ("pelvis", "hip", "thigh")
-SUPPORT_LINKS = ("foot", "shin", "pelvis", "hip", "thigh", "torso")
 
 
 def link_share(contacts: Contacts, members: np.ndarray, kinds: tuple[str, ...]) -> float:
@@ -71,7 +70,7 @@ def categorize(fits: list[BoxFit], contacts: Contacts, floor_z: float,
         elif link_share(contacts, f.members, SUPPORT_LINKS) > 0:
             cats[i] = "box"
     treads = [i for i, f in enumerate(fits)
-              if cats[i] == "box" and link_share(contacts, f.members, ("foot",)) >= 0.5]
+              if cats[i] == "box" and link_share(contacts, f.members, FEET) >= 0.5]
     for i in treads:
         for j in treads:
             if i != j and abs(top_height(fits[i]) - top_height(fits[j])) >= params.step_gap and \

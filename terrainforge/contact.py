@@ -12,12 +12,14 @@ Each contact becomes one point of the cloud: mean position and outward normal ov
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 from scipy.signal import savgol_filter
 
+from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, in_group
 from terrainforge.replay import Replay
 
 
@@ -64,6 +66,22 @@ class ContactParams:
         horizontal counts as tilted that much. rest_reach: a proxy's lowest point within this plan
         distance (m) of the sample's rest point replaces it (a tilted hip capsule rests on its low
         end even when only samples on its upper half stopped along their normals).
+    stance_speed / stance_min_duration / stance_drift / min_step: foot stances, found without an
+        impact (real feet glide onto treads): the foot's smoothed speed stays below stance_speed
+        (m/s; a swing foot moves at 1-4 m/s, a planted one only skates, 1-3 cm over a 0.3-0.8 s
+        stance) for at least stance_min_duration (s; a swing foot reverses direction in well under
+        0.1 s, a real stance lasts 0.3 s or more), drifting at most stance_drift (m) from where it
+        started before a new stance begins (gaps of at most stance_gap s in the slow frames are
+        closed: half the shortest swing of a fast stair climb, 0.3 s, so no footfall hides in one,
+        while tracking jitter breaks a stance for a frame or two); and since its previous stance the foot moved by at least
+        min_step (m) relative to the other foot (a footfall ends a swing; a body that rises with
+        both feet fixed to it stepped on nothing). Standing at the first frame is a stance too.
+        sole_band: in a stance, the foot's samples facing down whose mean height lies within this
+        band (m) of the foot's lowest point make its contacts (a sole pitched 8 degrees over its
+        0.15 m length).
+    Contacts still open at the last frame are kept when they last min_duration: their true length
+    is unknown (a seat reached in the clip's last second), the longer shortest lengths of seat and
+    carried links are there to reject pauses that end.
     chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
 
     smoothing_window: float = 0.14
@@ -71,7 +89,7 @@ class ContactParams:
     still_normal_speed: float = 0.06
     still_tangent_speed: float = 0.06
     decel: float = 2.0
-    seat_links: tuple = ("pelvis", "hip", "thigh")
+    seat_links: tuple = SEAT_LINKS
     seat_decel: float = 1.0
     seat_min_duration: float = 0.5
     decel_alignment: float = 0.7
@@ -80,9 +98,9 @@ class ContactParams:
     slide_speed: float = 0.15
     min_duration: float = 0.15
     initial_band: float = 0.02
-    upward_links: tuple = ("foot", "shin", "thigh", "hip", "pelvis")
+    upward_links: tuple = LEGS_AND_BODY
     upward_cos: float = 0.8
-    overhead_links: tuple = ("hand", "forearm")
+    overhead_links: tuple = HANDS
     overhead_cos: float = 0.2
     carried_links: tuple = ("hand", "forearm", "torso")
     carriers: tuple = (("hand", "torso"), ("forearm", "torso"), ("torso", "root"))
@@ -91,6 +109,12 @@ class ContactParams:
     carried_min_duration: float = 0.4
     rest_min_cos: float = 0.5
     rest_reach: float = 0.06
+    stance_speed: float = 0.2
+    stance_min_duration: float = 0.15
+    stance_drift: float = 0.04
+    stance_gap: float = 0.15
+    min_step: float = 0.05
+    sole_band: float = 0.02
 
 
 @dataclass(frozen=True)
@@ -271,6 +295,74 @@ def rest_points(replay: Replay, g: int, local: np.ndarray, first: int, last: int
     return rest.mean(axis=0)
 
 
+def foot_geoms(replay: Replay, link: str) -> list[int]:
+    """Collision geoms (indices into geom_pos) of one link."""
+    return [g for g in range(replay.geom_pos.shape[1]) if replay.geom_link[g] == link]
+
+
+def sole_height(replay: Replay, geoms: list[int]) -> np.ndarray:
+    """(T,) height of the lowest point of the given capsule proxies at each frame."""
+    low = np.minimum(replay.seg_a[:, geoms, 2], replay.seg_b[:, geoms, 2]) - replay.radius[geoms]
+    return low.min(axis=1)
+
+
+def close_gaps(mask: np.ndarray, width: int) -> np.ndarray:
+    """(T,) bool: runs of False of at most `width` frames between two True frames set True."""
+    out = mask.copy()
+    on = np.flatnonzero(mask)
+    if width <= 0 or len(on) < 2:
+        return out
+    gaps = np.flatnonzero((np.diff(on) > 1) & (np.diff(on) - 1 <= width))
+    for i in gaps:
+        out[on[i] + 1:on[i + 1]] = True
+    return out
+
+
+def pivot_speed(replay: Replay, geoms: list[int], params: ContactParams) -> np.ndarray:
+    """(T,) speed of the slowest of a foot's low points (capsule ends within sole_band of its lowest
+    point): a planted foot rolls over its heel and its toes, the point it rolls on stays put while
+    the foot's centre moves."""
+    ends = np.concatenate([replay.seg_a[:, geoms], replay.seg_b[:, geoms]], axis=1)   # (T, 2n, 3)
+    _, vel, _ = kinematics(ends, replay.fps, params)
+    z = ends[..., 2]
+    low = z <= z.min(axis=1, keepdims=True) + params.sole_band
+    return np.where(low, np.linalg.norm(vel, axis=-1), np.inf).min(axis=1)
+
+
+def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dict[str, list[tuple[int, int]]]:
+    """Stance spans (first, last frame) of each foot link, by link name: the point the foot rolls on
+    stays slow (stance_speed) for stance_min_duration while the foot drifts at most stance_drift,
+    and the foot stepped (moved min_step relative to the other foot since its previous stance);
+    a foot's first stance needs no step (the robot stands on something from the start)."""
+    feet = [n for n in replay.link_names if in_group(n, FEET)]
+    fps = replay.fps
+    centres = {f: replay.geom_pos[:, foot_geoms(replay, f)].mean(axis=1) for f in feet}
+    shortest = int(np.ceil(params.stance_min_duration * fps))
+    machine = dataclasses.replace(params, max_displacement=params.stance_drift,
+                                  slide_speed=params.stance_speed)
+    out: dict[str, list[tuple[int, int]]] = {}
+    for f in feet:
+        speed = pivot_speed(replay, foot_geoms(replay, f), params)
+        still = close_gaps(speed < params.stance_speed, int(round(params.stance_gap * fps)))
+        speed = np.where(still, 0.0, speed)[:, None]
+        smooth = kinematics(centres[f][:, None, :], fps, params)[0]
+        others = [o for o in feet if o != f]
+        rel = centres[f] - (centres[others[0]] if others else 0.0)
+        accepted, prev_end, prev_ok = [], None, False
+        for _, a, b in run_state_machine(smooth, still[:, None], speed, machine):
+            if prev_end is None:
+                ok = True                       # the foot's first stance
+            elif prev_ok and a <= prev_end + 1:
+                ok = True                       # the same stance, cut by drift
+            else:
+                ok = bool(np.linalg.norm(rel[a] - rel[prev_end]) >= params.min_step)
+            if ok and b - a + 1 >= shortest:
+                accepted.append((a, b))
+            prev_end, prev_ok = b, ok
+        out[f] = accepted
+    return out
+
+
 def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> Contacts:
     """The contact point cloud of a replayed clip, one proxy's samples at a time."""
     T, fps = replay.num_frames, replay.fps
@@ -286,6 +378,8 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
     carrier_of = carrier_geoms(replay, params)
     smooth_pose, vel_pose, acc_pose = geom_kinematics(replay, params)
     raw_pose = np.concatenate([replay.geom_pos, replay.geom_rot.reshape(T, -1, 9)], axis=2)
+    stances = foot_stances(replay, params)
+    soles = {f: sole_height(replay, foot_geoms(replay, f)) for f in stances}
     rows = []
     for g in np.unique(replay.sample_geom):
         index = np.flatnonzero(replay.sample_geom == g)
@@ -311,9 +405,17 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         supporting = first[:, 2] < lowest + params.initial_band
         start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)
         shortest = carried_frames if carried else (seat_frames if seat_link[link] else min_frames)
-        for k, a, b in run_state_machine(smooth, start_ok, v_t, params):
-            if b - a + 1 < shortest:
-                continue
+        spans = [(k, a, b) for k, a, b in run_state_machine(smooth, start_ok, v_t, params)
+                 if b - a + 1 >= (min(shortest, min_frames) if b == T - 1 else shortest)]
+        name = replay.link_names[link]
+        for a, b in stances.get(name, ()):
+            # the sole samples facing down near the foot's lowest point, unless an impact found them
+            level = float(np.median(soles[name][a:b + 1]))
+            down = nrm[a:b + 1].mean(axis=0)[:, 2] < -params.upward_cos
+            low = smooth[a:b + 1, :, 2].mean(axis=0) <= level + params.sole_band
+            taken = {k for k, a2, b2 in spans if a2 <= b and b2 >= a}
+            spans += [(int(k), a, b) for k in np.flatnonzero(down & low) if k not in taken]
+        for k, a, b in spans:
             n = nrm[a:b + 1, k].mean(axis=0, dtype=np.float64)
             rest = rest_points(replay, g, local[k:k + 1], a, b, params.rest_min_cos,
                                params.rest_reach)[0]

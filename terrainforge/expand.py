@@ -17,6 +17,7 @@ import numpy as np
 from terrainforge.contact import Contacts
 from terrainforge.fit import BoxFit
 from terrainforge.geometry import boxes_overlap, segment_intersects_box
+from terrainforge.links import HANDS
 from terrainforge.penetration import RobotVolume
 
 
@@ -73,7 +74,7 @@ class ExpandParams:
     growth_sink: float = 0.005
     min_thickness: float = 0.04
     max_shrink: float = 0.06
-    thin_links: tuple = ("hand", "forearm")
+    thin_links: tuple = HANDS
     thin_max_depth: float = 0.1
     min_supported: float = 0.6
     face_band: float = 0.015

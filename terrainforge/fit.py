@@ -16,6 +16,7 @@ import numpy as np
 
 from terrainforge.contact import Contacts
 from terrainforge.geometry import min_area_rectangle
+from terrainforge.links import SEAT_LINKS
 
 
 @dataclass(frozen=True)
@@ -55,7 +56,7 @@ class FitParams:
     min_empty_area: float = 0.04
     max_depth: int = 4
     slab_thickness: float = 0.1
-    seat_links: tuple = ("pelvis", "hip", "thigh")
+    seat_links: tuple = SEAT_LINKS
     min_points: int = 6
     merge_gap: float = 0.02
     merge_fill: float = 0.85

@@ -1,8 +1,10 @@
 """Stage 4, floor: the ground plane's height, estimated from contacts (never assumed to be 0).
 
 The floor is the lowest height that holds a real share of the upward-facing support contacts;
-its height is the median of the contacts within `band` of that level. Contacts lower than
-`floor_z + band` are the floor, not terrain.
+its height is the median of the contacts within `band` of that level. It is never above the
+lowest level a foot stood on: where the clip starts on a tread and never touches the ground, the
+floor cannot be seen, and anything higher than a stood-on level would put the robot inside it.
+Contacts lower than `floor_z + band` are the floor, not terrain.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.contact import Contacts
+from terrainforge.links import FEET, in_group
 from terrainforge.replay import Replay
 
 
@@ -20,12 +23,17 @@ class FloorParams:
     """band: contacts within this height (m) above the floor belong to it.
     min_share: smallest share of the upward support contacts a level needs to be the floor.
     bin_size: histogram bin (m) used to find the lowest populated level.
-    up_cos: a support counts as upward-facing when its normal's z exceeds this cosine."""
+    up_cos: a support counts as upward-facing when its normal's z exceeds this cosine.
+    stance_points / stance_band: a level a foot stood on holds at least stance_points upward foot
+        contacts within stance_band (m) of each other (one planted sole gives some tens of samples;
+        a few stray points are not a stance)."""
 
     band: float = 0.07
     min_share: float = 0.1
     bin_size: float = 0.01
     up_cos: float = 0.8
+    stance_points: int = 8
+    stance_band: float = 0.02
 
 
 def support_normals(contacts: Contacts) -> np.ndarray:
@@ -33,12 +41,32 @@ def support_normals(contacts: Contacts) -> np.ndarray:
     return -contacts.normal
 
 
+def lowest_stance_level(contacts: Contacts, params: FloorParams = FloorParams()) -> float:
+    """Median rest height of the lowest level holding `stance_points` upward foot contacts within
+    `stance_band`; +inf when the feet stood nowhere."""
+    names = np.array(contacts.link_names)[contacts.link] if len(contacts) else np.zeros(0, str)
+    feet = np.array([in_group(n, FEET) for n in names], bool)
+    z = np.sort(contacts.rest[feet & (support_normals(contacts)[:, 2] > params.up_cos), 2])
+    n = params.stance_points
+    if len(z) < n:
+        return float("inf")
+    spread = z[n - 1:] - z[:len(z) - n + 1]          # span of each run of n consecutive heights
+    first = int(np.argmax(spread <= params.stance_band)) if (spread <= params.stance_band).any() else None
+    if first is None:
+        return float("inf")
+    return float(np.median(z[(z >= z[first]) & (z <= z[first] + params.stance_band)]))
+
+
 def estimate_floor(contacts: Contacts, replay: Replay, params: FloorParams = FloorParams()) -> float:
+    return min(_contact_floor(contacts, replay, params), lowest_stance_level(contacts, params))
+
+
+def _contact_floor(contacts: Contacts, replay: Replay, params: FloorParams) -> float:
     up = support_normals(contacts)[:, 2] > params.up_cos
     z = contacts.position[up, 2]
     if len(z) == 0:
         # No support seen: the soles' lowest typical height stands in for the floor.
-        feet = [i for i, g in enumerate(replay.geom_link) if g.endswith("foot")]
+        feet = [i for i, g in enumerate(replay.geom_link) if in_group(g, FEET)]
         lowest = np.minimum(replay.seg_a[:, feet, 2], replay.seg_b[:, feet, 2]) - replay.radius[feet]
         return float(np.percentile(lowest.min(axis=1), 5))
     lo = z.min()

@@ -22,6 +22,7 @@ from scipy.spatial import cKDTree
 
 from terrainforge.contact import Contacts
 from terrainforge.geometry import capsule_signed_distance
+from terrainforge.links import HANDS
 from terrainforge.replay import Replay
 
 
@@ -46,7 +47,7 @@ class PenetrationParams:
     column_step: float = 0.03
     column_depth: float = 0.3
     up_cos: float = 0.7
-    thin_links: tuple = ("hand", "forearm")
+    thin_links: tuple = HANDS
     thin_depth: float = 0.04
     span_padding: float = 0.1
     landing_window: float = 0.5

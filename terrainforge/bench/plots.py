@@ -98,3 +98,53 @@ def plot_worst_cases(result: dict, rasters, path: Path, why: str) -> None:
                  "outline, dots = true contact points", fontsize=10)
     fig.savefig(path, dpi=90, bbox_inches="tight")
     plt.close(fig)
+
+
+def plot_real_clip(clip, annotation, rep, path: Path) -> None:
+    """One real clip: top views of the true supports and of our boxes (coloured by top height,
+    the truth's outlines drawn over ours), and each sole's height over time against both."""
+    from matplotlib.patches import Polygon as Patch
+    from terrainforge.bench.real import _footprint, our_boxes
+    from terrainforge.contact import foot_geoms, sole_height
+    from terrainforge.links import FEET, in_group
+    supports = clip.truth.get("supports", [])
+    truth = [(_footprint(s["center"], s["half_size"], s["quat"]), s["top"]) for s in supports]
+    ours = [(b["footprint"], b["top"]) for b in our_boxes(annotation.primitives) if b["level"]]
+    tops = [t for _, t in truth + ours] or [0.0, 1.0]
+    norm = matplotlib.colors.Normalize(min(min(tops), annotation.floor_z), max(tops) + 1e-6)
+    cmap = plt.get_cmap("viridis")
+    fig = plt.figure(figsize=(14, 9))
+    grid = fig.add_gridspec(2, 2, height_ratios=(3, 2))
+    views = (fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]))
+    for ax, title, shapes in zip(views, ("truth (supports.json)", f"ours (floor {annotation.floor_z:.3f} m)"),
+                                 (truth, ours)):
+        for fp, top in shapes:
+            ax.add_patch(Patch(np.asarray(fp.exterior.coords), closed=True, facecolor=cmap(norm(top)),
+                               edgecolor="k", lw=0.5, alpha=0.8))
+            c = fp.centroid
+            ax.text(c.x, c.y, f"{top:.2f}", ha="center", va="center", fontsize=7)
+        ax.set_title(title)
+        ax.set_aspect("equal")
+    for fp, _ in truth:                       # the truth's outlines over ours
+        views[1].add_patch(Patch(np.asarray(fp.exterior.coords), closed=True, fill=False, edgecolor="r",
+                                 lw=0.8, ls="--"))
+    path_xy = rep.root_pos[:, :2]
+    for ax in views:
+        ax.plot(path_xy[:, 0], path_xy[:, 1], color="0.5", lw=0.8)
+        ax.autoscale_view()
+    fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=list(views), label="top (m)")
+    ax = fig.add_subplot(grid[1, :])
+    t = np.arange(rep.num_frames) / rep.fps
+    for name in (n for n in rep.link_names if in_group(n, FEET)):
+        ax.plot(t, sole_height(rep, foot_geoms(rep, name)), label=f"{name} sole")
+    for _, top in truth:
+        ax.axhline(top, color="k", lw=0.5)
+    for _, top in ours:
+        ax.axhline(top, color="r", lw=0.8, ls="--")
+    ax.axhline(annotation.floor_z, color="g", lw=1.2, label="our floor")
+    ax.set_xlabel("s")
+    ax.set_ylabel("height (m): black truth tops, red dashed ours")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"{clip.set_name}/{clip.name}: {clip.truth.get('what', '')}")
+    fig.savefig(path, dpi=80)
+    plt.close(fig)

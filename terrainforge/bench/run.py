@@ -22,6 +22,9 @@ import numpy as np
 
 from terrainforge.bench.baseline import BaselineParams
 from terrainforge.bench.evaluate import METHODS
+from terrainforge.bench.real import markdown as real_markdown
+from terrainforge.bench.real import show as show_real
+from terrainforge.bench.real import summarize as summarize_real
 from terrainforge.params import PipelineParams
 
 REAL_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "motions"
@@ -56,6 +59,8 @@ class BenchConfig:
     families: tuple[str, ...] | None = None
     real: bool = True
     real_clips: tuple[str, ...] | None = None   # paths relative to the real folder; default all (quick: 2)
+    real_dirs: tuple[str, ...] = ()       # more folders of real clips with supports.json (bench/real.py)
+    real_only: bool = False               # only the real clips with known supports
     examples: bool = True
     workers: int | None = None
     plots: bool = True
@@ -110,6 +115,14 @@ def _flat_task(relative: str, bparams: BaselineParams):
     result = evaluate_flat(motion, _model(), PipelineParams(), bparams)
     result.update(clip=relative, seconds=round(motion.duration, 2))
     return result, None, time.perf_counter() - start
+
+
+def _terrain_task(clip, out: str | None):
+    from terrainforge.bench.real import evaluate_real
+    start = time.perf_counter()
+    picture = Path(out) / f"real_{clip.set_name}_{clip.name}.png" if out else None
+    result = evaluate_real(clip, _model(), PipelineParams(), picture)
+    return {**result, "suite": "real"}, None, time.perf_counter() - start
 
 
 def _worst_plot_task(result: dict, rasters, path: Path, why: str, seed: int, pen_stride: int,
@@ -188,12 +201,12 @@ def _collect(futures: dict, done) -> None:
 
 def _rank(task) -> int:
     kind, args = task
-    return 0 if kind == "flat" else 1 if args[0] == "examples" else 2
+    return 0 if kind in ("flat", "terrain") else 1 if args[0] == "examples" else 2
 
 
 def _run_task(task):
     kind, args = task
-    return (_scene_task if kind == "scene" else _flat_task)(*args)
+    return {"scene": _scene_task, "flat": _flat_task, "terrain": _terrain_task}[kind](*args)
 
 
 # ----------------------------------------------------------------------------- suite
@@ -208,8 +221,18 @@ def real_clips(config: BenchConfig) -> list[str]:
                   if p.suffix in (".csv", ".npz", ".pkl") and p.is_file())
 
 
+def terrain_tasks(config: BenchConfig) -> list[tuple[str, tuple]]:
+    """The real clips with known supports: the shared folder (unless --no-real) and --real folders."""
+    from terrainforge.bench.real import REAL_TERRAIN_DIR, real_clips
+    folders = ([REAL_TERRAIN_DIR] if config.real and REAL_TERRAIN_DIR.is_dir() else []) + list(config.real_dirs)
+    out = config.out if config.plots else None
+    return [("terrain", (clip, out)) for clip in real_clips(folders)]
+
+
 def tasks_of(config: BenchConfig) -> list[tuple[str, tuple]]:
     from terrainforge.bench.scenes import ExampleFamily, families
+    if config.real_only:
+        return terrain_tasks(config)
     names = list(config.families) if config.families else sorted(families())
     n = config.num_instances()
     # with plots, every instance brings its rasters back: the worst cases are drawn from them
@@ -219,7 +242,7 @@ def tasks_of(config: BenchConfig) -> list[tuple[str, tuple]]:
         count = min(n, len(ExampleFamily().clips()))
         tasks += [("scene", ("examples", i, *scene)) for i in range(count)]
     tasks += [("flat", (c, config.baseline)) for c in real_clips(config)]
-    return tasks
+    return terrain_tasks(config) + tasks
 
 
 def run_bench(config: BenchConfig) -> dict:
@@ -251,15 +274,17 @@ def run_bench(config: BenchConfig) -> dict:
                 result, rasters, seconds = value
                 results[k] = result
                 keeper.offer(result, rasters)
-                name = result.get("clip") or f"{result['family']}#{result['index']}"
+                name = (f"{result['set']}/{result['clip']}" if result.get("suite") == "real" else
+                        result.get("clip") or f"{result['family']}#{result['index']}")
                 times[name] = round(seconds, 2)
                 progress.update(bar, advance=1, item=name if "failed" not in result else f"[red]{name}")
             _collect({k: pool.submit(_run_task, tasks[k]) for k in order}, done)
         scenes = [r for r in results if r is not None and "clip" not in r]
-        flats = [r for r in results if r is not None and "clip" in r]
-        report = build_report(config, scenes, flats)
+        flats = [r for r in results if r is not None and "clip" in r and r.get("suite") != "real"]
+        reals = [r for r in results if r is not None and r.get("suite") == "real"]
+        report = build_report(config, scenes, flats, reals)
         write_report(report, out)
-        if config.plots:      # drawn by the workers too, from the rasters the instances brought back
+        if config.plots and scenes:      # drawn by the workers too, from the rasters the instances brought back
             worst = worst_cases(scenes)
             plots = {"summary": pool.submit(_summary_plots_task, report, out)}
             for family, index, why in worst:
@@ -355,7 +380,7 @@ def aggregate(rows: list[dict]) -> dict[str, dict[str, float]]:
     return out
 
 
-def build_report(config: BenchConfig, scenes: list[dict], flats: list[dict]) -> dict:
+def build_report(config: BenchConfig, scenes: list[dict], flats: list[dict], reals: list[dict] = ()) -> dict:
     ok = [r for r in scenes if "failed" not in r]
     families = sorted({r["family"] for r in scenes}, key=lambda f: (f == "examples", f))
     summary = {}
@@ -385,6 +410,7 @@ def build_report(config: BenchConfig, scenes: list[dict], flats: list[dict]) -> 
     return {"format": "terrainforge.bench/1", "config": config_dict,
             "instances_per_family": config.num_instances(), "summary": summary, "ours_vs_baseline": wins,
             "flat": {"summary": flat_summary, "clips": flats},
+            "real": {"summary": summarize_real(list(reals)), "clips": list(reals)} if reals else None,
             "failed": [r for r in scenes if "failed" in r], "instances": ok}
 
 
@@ -425,6 +451,10 @@ def flat_rows(report: dict) -> list[list[str]]:
 
 def show_table(report: dict, console) -> None:
     from rich.table import Table
+    if report.get("real"):
+        show_real(report["real"], console)
+    if not report["summary"]:
+        return
     table = Table(title="terrainforge bench: ours vs 2.5D height-field baseline")
     for name in ["family", "method", "n"] + [label for key, label, _, _ in COLUMNS if key not in CONSOLE_SKIP]:
         table.add_column(name, justify="left" if name in ("family", "method") else "right",
@@ -454,16 +484,19 @@ def write_report(report: dict, out: Path) -> None:
              f"({'quick' if report['config']['quick'] else 'full'} suite). `ours`: the annotation pipeline's "
              "boxes; `baseline`: 2.5D height field (plateaus, merging, carving) on the detected contacts "
              "above the floor; `baseline_sup`: the same height field on our filtered supports (reference). "
-             "Metric definitions: docs/bench.md.", "",
-             "| " + " | ".join(["family", "method", "n"] + [label for _, label, _, _ in COLUMNS]) + " |",
-             "|" + "---|" * (3 + len(COLUMNS))]
-    lines += ["| " + " | ".join(row) + " |" for row in table_rows(report)]
-    lines += ["", "Truth reference penetration (generator's own contact softness): " + ", ".join(
-        f"{f} {_fmt(a['truth']['pen_max'], 100)} cm" for f, a in report["summary"].items()), ""]
-    lines += ["## Ours vs baseline", "", "| family | " + " | ".join(label for _, label, _, _ in COLUMNS) + " |",
-              "|---|" + "---|" * len(COLUMNS)]
-    for family, wins in report["ours_vs_baseline"].items():
-        lines.append(f"| {family} | " + " | ".join(wins[key] for key, _, _, _ in COLUMNS) + " |")
+             "Metric definitions: docs/bench.md.", ""]
+    if report.get("real"):
+        lines += real_markdown(report["real"]) + ["", "## Synthetic scenes", ""]
+    if report["summary"]:
+        lines += ["| " + " | ".join(["family", "method", "n"] + [label for _, label, _, _ in COLUMNS]) + " |",
+                 "|" + "---|" * (3 + len(COLUMNS))]
+        lines += ["| " + " | ".join(row) + " |" for row in table_rows(report)]
+        lines += ["", "Truth reference penetration (generator's own contact softness): " + ", ".join(
+            f"{f} {_fmt(a['truth']['pen_max'], 100)} cm" for f, a in report["summary"].items()), ""]
+        lines += ["## Ours vs baseline", "", "| family | " + " | ".join(label for _, label, _, _ in COLUMNS) + " |",
+                  "|---|" + "---|" * len(COLUMNS)]
+        for family, wins in report["ours_vs_baseline"].items():
+            lines.append(f"| {family} | " + " | ".join(wins[key] for key, _, _, _ in COLUMNS) + " |")
     if report["flat"]["clips"]:
         lines += ["", "## Real flat clips (no terrain): false raised support", "",
                   "area m² / components >= 25 cm²", "", "| clip | s | " + " | ".join(METHODS) + " |",
@@ -472,7 +505,7 @@ def write_report(report: dict, out: Path) -> None:
     if report["failed"]:
         lines += ["", "## Instances the generator could not make", ""]
         lines += [f"- {f['family']}#{f['index']}: {f['failed']}" for f in report["failed"]]
-    plots = ["metrics.png"] + (["flat_clips.png"] if report["flat"]["clips"] else []) + report.get("worst_case_plots", [])
+    plots = (["metrics.png"] if report["summary"] else []) + (["flat_clips.png"] if report["flat"]["clips"] else []) + report.get("worst_case_plots", [])
     lines += ["", "## Plots", ""] + [f"![{p}]({p})" for p in plots]
     (out / "report.md").write_text("\n".join(lines) + "\n")
 

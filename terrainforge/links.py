@@ -1,0 +1,16 @@
+"""Link groups of the G1's contact links (suffixes of `replay.CONTACT_LINKS` names), defined once.
+
+Stages take these as parameter defaults and test a link name with `name.endswith(group)`."""
+
+from __future__ import annotations
+
+FEET = ("foot",)
+SEAT_LINKS = ("pelvis", "hip", "thigh")        # what a body sits on
+HANDS = ("hand", "forearm")                     # what reaches for tables, walls and carried things
+LEGS_AND_BODY = ("foot", "shin") + SEAT_LINKS   # rest on supports from above only
+SUPPORT_LINKS = ("foot", "shin") + SEAT_LINKS + ("torso",)   # bear the body's weight
+
+
+def in_group(name: str, group: tuple[str, ...]) -> bool:
+    """Whether a link name (e.g. "left_hip") belongs to a group of suffixes."""
+    return name.endswith(tuple(group))
