@@ -408,19 +408,26 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         spans = [(k, a, b) for k, a, b in run_state_machine(smooth, start_ok, v_t, params)
                  if b - a + 1 >= (min(shortest, min_frames) if b == T - 1 else shortest)]
         name = replay.link_names[link]
+        stance_rows = []
         for a, b in stances.get(name, ()):
-            # the sole samples facing down near the foot's lowest point, unless an impact found them
+            # the foot's samples that would rest on its lowest level stand for the whole stance (a
+            # retargeted foot may stand pitched, even on its tip); impact spans of theirs within it
+            # go (a rolling foot's, with tilted mean normals)
             level = float(np.median(soles[name][a:b + 1]))
-            down = nrm[a:b + 1].mean(axis=0)[:, 2] < -params.upward_cos
-            low = smooth[a:b + 1, :, 2].mean(axis=0) <= level + params.sole_band
-            taken = {k for k, a2, b2 in spans if a2 <= b and b2 >= a}
-            spans += [(int(k), a, b) for k in np.flatnonzero(down & low) if k not in taken]
+            rest = rest_points(replay, g, local, a, b, params.rest_min_cos, params.rest_reach)
+            low = (rest[:, 2] <= level + params.sole_band) & (nrm[a:b + 1].mean(axis=0)[:, 2] < 0.5)
+            sole = set(np.flatnonzero(low).tolist())
+            spans = [(k, a2, b2) for k, a2, b2 in spans if not (k in sole and a2 <= b and b2 >= a)]
+            stance_rows += [(k, a, b, rest[k]) for k in sorted(sole)]
         for k, a, b in spans:
             n = nrm[a:b + 1, k].mean(axis=0, dtype=np.float64)
             rest = rest_points(replay, g, local[k:k + 1], a, b, params.rest_min_cos,
                                params.rest_reach)[0]
             rows.append((smooth[a:b + 1, k].mean(axis=0, dtype=np.float64), n / max(np.linalg.norm(n), 1e-9),
                          replay.sample_link[index[k]], index[k], a, b, rest))
+        # a stance bears weight: its support faces up and lies where the foot rests
+        rows += [(r, np.array([0.0, 0.0, -1.0]), replay.sample_link[index[k]], index[k], a, b, r)
+                 for k, a, b, r in stance_rows]
     if not rows:
         return empty_contacts(replay.link_names)
     rows.sort(key=lambda r: (r[3], r[4]))  # by sample, then start

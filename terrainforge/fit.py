@@ -16,7 +16,7 @@ import numpy as np
 
 from terrainforge.contact import Contacts
 from terrainforge.geometry import min_area_rectangle
-from terrainforge.links import SEAT_LINKS
+from terrainforge.links import FEET, SEAT_LINKS, in_group
 
 
 @dataclass(frozen=True)
@@ -43,6 +43,10 @@ class FitParams:
         merge_gap (m) of each other and together fill at least merge_fill of their union's
         minimum-area rectangle are merged into one (a split that growth has filled back in); boxes
         whose footprints overlap always are.
+    travel_min: a support stood on by the feet alone is aligned with the root's plan travel over
+        its contacts' frames when the root moved at least this far (m): one climbs a tread facing
+        its riser, so its edges are square to the travel, while a sole patch's own rectangle has the
+        foot's yaw (feet splay 10-20 degrees, and a patch on a 0.25 m deep tread is foot-sized).
     seat_links: links that sit; a horizontal support touched only by seat links must be touched
         by both sides' hips or thighs (else a raised leg pausing, or a post under the pelvis)."""
 
@@ -60,6 +64,7 @@ class FitParams:
     min_points: int = 6
     merge_gap: float = 0.02
     merge_fill: float = 0.85
+    travel_min: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -129,8 +134,22 @@ def best_cut(uv: np.ndarray, min_points: int) -> tuple[int, float, float]:
     return best
 
 
+def travel_angle(contacts: Contacts, members: np.ndarray, travel: np.ndarray | None,
+                 params: FitParams) -> float | None:
+    """Yaw of the root's plan travel over the members' frames, for supports stood on by the feet
+    alone; None when the root moved less than `travel_min` or other links touched."""
+    if travel is None or not all(in_group(contacts.link_names[k], FEET) for k in np.unique(contacts.link[members])):
+        return None
+    first, last = int(contacts.first_frame[members].min()), int(contacts.last_frame[members].max())
+    step = travel[min(last, len(travel) - 1)] - travel[first]
+    if np.linalg.norm(step) < params.travel_min:
+        return None
+    return float(np.arctan2(step[1], step[0]))
+
+
 def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
-                params: FitParams = FitParams(), depth: int = 0) -> list[BoxFit]:
+                params: FitParams = FitParams(), depth: int = 0,
+                travel: np.ndarray | None = None) -> list[BoxFit]:
     support = -contacts.normal[members].mean(axis=0)
     support /= np.linalg.norm(support)
     horizontal = support[2] > params.up_cos
@@ -140,7 +159,8 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
         touching = (points[:, 2] >= top - params.touch_band) & (points[:, 2] <= top + params.hover_band)
         if touching.sum() < 3:
             touching = np.ones(len(members), bool)
-        angle = plan_angle(points[touching, :2])
+        heading = travel_angle(contacts, members, travel, params)
+        angle = plan_angle(points[touching, :2]) if heading is None else heading
         angle = (angle + np.pi / 2) % np.pi - np.pi / 2   # a box's yaw is defined modulo pi
         c, s = np.cos(angle), np.sin(angle)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -157,8 +177,8 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
         axis, cut, parts = best_cut(local[:, :2], params.min_points)
         if parts <= params.split_ratio * whole and whole - parts >= params.min_empty_area:
             side = local[:, axis] <= cut
-            return (fit_cluster(contacts, members[side], floor_z, params, depth + 1) +
-                    fit_cluster(contacts, members[~side], floor_z, params, depth + 1))
+            return (fit_cluster(contacts, members[side], floor_z, params, depth + 1, travel) +
+                    fit_cluster(contacts, members[~side], floor_z, params, depth + 1, travel))
     lo, hi = lo - params.padding, hi + params.padding
     if horizontal:
         bottom = min(floor_z, top - 0.01)
@@ -192,7 +212,7 @@ def one_sided(contacts: Contacts, members: np.ndarray, params: FitParams) -> boo
 
 
 def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,
-              params: FitParams = FitParams()) -> list[BoxFit]:
+              params: FitParams = FitParams(), travel: np.ndarray | None = None) -> list[BoxFit]:
     """Boxes of every cluster. The one-sided test reads the whole cluster: a seat under both hips
     may be split between them, and each part is then touched by one side only."""
     boxes: list[BoxFit] = []
@@ -202,7 +222,7 @@ def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,
             contacts.normal[members].mean(axis=0))
         if horizontal and one_sided(contacts, members, params):
             continue
-        boxes.extend(fit_cluster(contacts, members, floor_z, params))
+        boxes.extend(fit_cluster(contacts, members, floor_z, params, travel=travel))
     return boxes
 
 
@@ -229,7 +249,8 @@ def footprints_overlap(a: BoxFit, b: BoxFit, height_tolerance: float, gap: float
 
 
 def merge_overlapping(fits: list[BoxFit], contacts: Contacts, floor_z: float,
-                      params: FitParams = FitParams(), height_tolerance: float = 0.02):
+                      params: FitParams = FitParams(), height_tolerance: float = 0.02,
+                      travel: np.ndarray | None = None):
     """Refit as one box every group of horizontal boxes at one height whose grown footprints
     overlap (two feet's patches on one platform), or meet and together nearly fill one rectangle
     (`merge_gap`, `merge_fill`); returns (boxes, which of them are new)."""
@@ -243,7 +264,8 @@ def merge_overlapping(fits: list[BoxFit], contacts: Contacts, floor_z: float,
                 if footprints_overlap(fits[i], fits[j], height_tolerance, params.merge_gap,
                                       params.merge_fill):
                     members = np.concatenate([fits[i].members, fits[j].members])
-                    union = fit_cluster(contacts, members, floor_z, params, depth=params.max_depth)[0]
+                    union = fit_cluster(contacts, members, floor_z, params, depth=params.max_depth,
+                                        travel=travel)[0]
                     fits = [f for k, f in enumerate(fits) if k not in (i, j)] + [union]
                     merged = [m for k, m in enumerate(merged) if k not in (i, j)] + [True]
                     changed = True

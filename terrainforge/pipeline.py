@@ -65,11 +65,12 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams()) -> A
     candidates = plausible_supports(candidates, params.contact)
     supports = filter_penetrating(candidates, rep, floor_z, params.penetration)
     labels = cluster_contacts(supports, params.cluster)
-    fits = fit_boxes(supports, labels, floor_z, params.fit)
+    travel = rep.root_pos[:, :2]
+    fits = fit_boxes(supports, labels, floor_z, params.fit, travel)
     if fits:
         volume = RobotVolume.from_replay(rep, supports.link_names)
         fits = expand_boxes(fits, volume, supports, floor_z, params.expand)
-        fits, merged = merge_overlapping(fits, supports, floor_z, params.fit)
+        fits, merged = merge_overlapping(fits, supports, floor_z, params.fit, travel=travel)
         if any(merged):
             regrown = expand_boxes([f for f, m in zip(fits, merged) if m], volume, supports, floor_z,
                                    params.expand)
