@@ -19,6 +19,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 from scipy.signal import savgol_filter
 
+from terrainforge.geometry import point_segment_distance
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, in_group
 from terrainforge.replay import Replay
 
@@ -79,6 +80,10 @@ class ContactParams:
         sole_band: in a stance, the foot's samples facing down whose mean height lies within this
         band (m) of the foot's lowest point make its contacts (a sole pitched 8 degrees over its
         0.15 m length).
+    ankle_reach: shin samples this close (m) to their own foot's proxies are never contacts: the
+        G1's shin proxy ends at the ankle, 12 cm above the sole, where the real foot is and makes
+        the contact (a planted leg's still ankle end otherwise reads as a support beside the foot);
+        kneeling touches with the knee end, 0.35 m up.
     Contacts still open at the last frame are kept when they last min_duration: their true length
     is unknown (a seat reached in the clip's last second), the longer shortest lengths of seat and
     carried links are there to reject pauses that end.
@@ -115,6 +120,7 @@ class ContactParams:
     stance_gap: float = 0.15
     min_step: float = 0.05
     sole_band: float = 0.02
+    ankle_reach: float = 0.15
 
 
 @dataclass(frozen=True)
@@ -348,19 +354,37 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
         smooth = kinematics(centres[f][:, None, :], fps, params)[0]
         others = [o for o in feet if o != f]
         rel = centres[f] - (centres[others[0]] if others else 0.0)
-        accepted, prev_end, prev_ok = [], None, False
+        sole = sole_height(replay, foot_geoms(replay, f))
+        accepted, prev_end, prev_ok, prev_level = [], None, False, np.nan
         for _, a, b in run_state_machine(smooth, still[:, None], speed, machine):
+            level = float(np.median(sole[a:b + 1]))
             if prev_end is None:
                 ok = True                       # the foot's first stance
-            elif prev_ok and a <= prev_end + 1:
-                ok = True                       # the same stance, cut by drift
+            elif prev_ok and a <= prev_end + 1 and abs(level - prev_level) <= params.sole_band:
+                ok = True                       # the same stance at the same level, cut by skating
             else:
                 ok = bool(np.linalg.norm(rel[a] - rel[prev_end]) >= params.min_step)
             if ok and b - a + 1 >= shortest:
                 accepted.append((a, b))
-            prev_end, prev_ok = b, ok
+            prev_end, prev_ok, prev_level = b, ok, level
         out[f] = accepted
     return out
+
+
+def inside_ankle(replay: Replay, g: int, local: np.ndarray, link: str, params: ContactParams) -> np.ndarray:
+    """(K,) bool: shin samples within `ankle_reach` of their own foot's proxies at frame 0: the
+    shin proxy's lower end lies inside the real ankle, and what touches a support there is the
+    foot (a planted leg's still ankle end would otherwise read as a support under the shin)."""
+    if not link.endswith("shin"):
+        return np.zeros(len(local), bool)
+    feet = foot_geoms(replay, link.replace("shin", "foot"))
+    if not feet:
+        return np.zeros(len(local), bool)
+    world = _at(np.concatenate([replay.geom_pos[:1, g], replay.geom_rot[:1, g].reshape(1, 9)], axis=1),
+                local, True)[0].astype(float)
+    a, b = replay.seg_a[0, feet], replay.seg_b[0, feet]
+    gap = point_segment_distance(world[:, None, :], a[None], b[None]) - replay.radius[feet][None]
+    return gap.min(axis=1) < params.ankle_reach
 
 
 def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> Contacts:
@@ -401,6 +425,7 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
                                                             acc_pose[:, carrier]).astype(np.float32))
                 decel = (params.carried_decel, params.carrier_decel)
         start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
+        start_ok &= ~inside_ankle(replay, g, local, replay.link_names[link], params)[None, :]
         first = _at(raw_pose[:1, g], local, True)[0]
         supporting = first[:, 2] < lowest + params.initial_band
         start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)

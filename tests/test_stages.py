@@ -150,3 +150,45 @@ def test_a_table_the_robot_passes_beneath_keeps_its_free_space(g1_model):
     bottom = table.center[2] - table.half_size[2]
     assert table.center[2] + table.half_size[2] == pytest.approx(2.0, abs=1e-6)
     assert head_top - ExpandParams().tolerance - 0.01 <= bottom < 2.0 - ExpandParams().min_thickness + 1e-6
+
+
+# ------------------------------------------------------------ real-motion rules (issue 13) ----
+
+def test_smooth_landing_and_drifting_stance_on_a_tread_is_found(g1_model):
+    from constructed import glide_onto_tread
+    from terrainforge.contact import ContactParams
+    from terrainforge.params import PipelineParams
+    from terrainforge.pipeline import annotate_replay
+    rep = replay(glide_onto_tread(0.12, stance=0.3, drift=0.02), g1_model)
+    tops = [p.center[2] + p.half_size[2] for p in annotate_replay(rep).primitives]
+    assert len(tops) == 1 and tops[0] == pytest.approx(0.115, abs=0.02)   # drifts 0.12 -> 0.11
+    # the impact rule alone does not see it: the stance is what finds it
+    no_stance = PipelineParams(contact=ContactParams(stance_min_duration=10.0))
+    assert not annotate_replay(rep, no_stance).primitives
+
+
+def test_a_clip_that_ends_seated_finds_its_seat(g1_model):
+    from constructed import sit_at_end
+    from terrainforge.pipeline import annotate_replay
+    rep = replay(sit_at_end(seated=0.3), g1_model)
+    hips = [g for g, n in enumerate(rep.geom_link) if n.endswith("hip")]
+    low = (np.minimum(rep.seg_a[-1, hips, 2], rep.seg_b[-1, hips, 2]) - rep.radius[hips]).min()
+    seats = [p for p in annotate_replay(rep).primitives if p.category == "chair"]
+    assert len(seats) == 1
+    assert seats[0].center[2] + seats[0].half_size[2] == pytest.approx(low, abs=0.02)
+
+
+def test_a_clip_that_never_touches_the_ground_has_its_floor_at_its_lowest_stance(g1_model):
+    from constructed import start_on_tread
+    from terrainforge.pipeline import annotate_replay
+    annotation = annotate_replay(replay(start_on_tread(0.15, 0.35, stand=0.3), g1_model))
+    assert annotation.floor_z == pytest.approx(0.15, abs=0.01)
+    assert [round(p.center[2] + p.half_size[2], 2) for p in annotation.primitives] == [0.35]
+
+
+def test_a_hand_on_a_carried_box_makes_no_primitive(g1_model):
+    from constructed import carry_box
+    from terrainforge.pipeline import annotate_replay
+    annotation = annotate_replay(replay(carry_box(), g1_model))
+    assert annotation.primitives == ()
+    assert annotation.floor_z == pytest.approx(0.0, abs=0.01)
