@@ -84,9 +84,10 @@ class ContactParams:
         G1's shin proxy ends at the ankle, 12 cm above the sole, where the real foot is and makes
         the contact (a planted leg's still ankle end otherwise reads as a support beside the foot);
         kneeling touches with the knee end, 0.35 m up.
-    Contacts still open at the last frame are kept when they last min_duration: their true length
-    is unknown (a seat reached in the clip's last second), the longer shortest lengths of seat and
-    carried links are there to reject pauses that end.
+    Seat contacts still open at the last frame are kept when they last min_duration: their true
+    length is unknown (a seat reached in the clip's last second), and seat_min_duration is there to
+    reject pauses that end (the bottom of a squat). Hands keep carried_min_duration: a clip that ends
+    in a held pose stops its arms mid-air.
     chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
 
     smoothing_window: float = 0.14
@@ -431,7 +432,7 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)
         shortest = carried_frames if carried else (seat_frames if seat_link[link] else min_frames)
         spans = [(k, a, b) for k, a, b in run_state_machine(smooth, start_ok, v_t, params)
-                 if b - a + 1 >= (min(shortest, min_frames) if b == T - 1 else shortest)]
+                 if b - a + 1 >= (min_frames if b == T - 1 and seat_link[link] else shortest)]
         name = replay.link_names[link]
         stance_rows = []
         for a, b in stances.get(name, ()):
