@@ -47,6 +47,8 @@ class FitParams:
         its contacts' frames when the root moved at least this far (m): one climbs a tread facing
         its riser, so its edges are square to the travel, while a sole patch's own rectangle has the
         foot's yaw (feet splay 10-20 degrees, and a patch on a 0.25 m deep tread is foot-sized).
+        travel_smoothing: the root's path is first averaged over this long (s), a gait cycle, which
+        cancels the sideways sway of each step.
     seat_links: links that sit; a horizontal support touched only by seat links must be touched
         by both sides' hips or thighs (else a raised leg pausing, or a post under the pelvis)."""
 
@@ -65,6 +67,7 @@ class FitParams:
     merge_gap: float = 0.02
     merge_fill: float = 0.85
     travel_min: float = 0.1
+    travel_smoothing: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -132,6 +135,14 @@ def best_cut(uv: np.ndarray, min_points: int) -> tuple[int, float, float]:
             if area < best[2]:
                 best = (axis, float((ordered[k - 1, axis] + ordered[k, axis]) / 2), float(area))
     return best
+
+
+def travel_path(root_xy: np.ndarray, fps: float, params: FitParams = FitParams()) -> np.ndarray:
+    """(T, 2) the root's plan path averaged over `travel_smoothing` seconds: the root sways sideways
+    with every step, and over a gait cycle the sway cancels, leaving the direction of travel."""
+    from scipy.ndimage import uniform_filter1d
+    size = max(1, int(round(params.travel_smoothing * fps)))
+    return uniform_filter1d(np.asarray(root_xy, float), size=size, axis=0, mode="nearest")
 
 
 def travel_angle(contacts: Contacts, members: np.ndarray, travel: np.ndarray | None,

@@ -13,6 +13,7 @@ Unknown stages or names are errors (a typo must not be silently ignored).
 from __future__ import annotations
 
 import dataclasses
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +27,31 @@ from terrainforge.floor import FloorParams
 from terrainforge.penetration import PenetrationParams
 from terrainforge.replay import ReplayParams
 from terrainforge.settle import SettleParams
+
+
+# Parameters that may be zero (everything else numeric is a length, time, speed, count or
+# threshold that must be positive); cosines and shares must also be at most 1.
+MAY_BE_ZERO = {"seed"}
+AT_MOST_ONE = ("_cos", "share", "alignment", "fill", "ratio")
+MAX_POLYORDER = 5      # a Savitzky-Golay fit of higher order follows the noise it should smooth
+
+
+def check_ranges(stage: str, values, source: str = "parameters") -> None:
+    """Range checks on a stage's numeric parameters (see MAY_BE_ZERO, AT_MOST_ONE); ParamsError
+    naming the first bad one."""
+    for f in dataclasses.fields(values):
+        v = getattr(values, f.name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        name = f"{stage}.{f.name}"
+        if not math.isfinite(v):
+            raise ParamsError(f"{source}: {name} must be a finite number, got {v}")
+        if v < 0 or (v == 0 and f.name not in MAY_BE_ZERO):
+            raise ParamsError(f"{source}: {name} must be {'>= 0' if f.name in MAY_BE_ZERO else '> 0'}, got {v}")
+        if f.name.endswith(AT_MOST_ONE) and v > 1:
+            raise ParamsError(f"{source}: {name} must be at most 1, got {v}")
+        if f.name == "polyorder" and v > MAX_POLYORDER:
+            raise ParamsError(f"{source}: {name} must be at most {MAX_POLYORDER}, got {v}")
 
 
 class ParamsError(ValueError):
@@ -71,6 +97,7 @@ class PipelineParams:
                     raise ParamsError(f"{source}: {stage}.{name} must be {expected.__name__}, "
                                       f"got {type(value).__name__}")
             values[stage] = dataclasses.replace(default, **table)
+            check_ranges(stage, values[stage], source)
         return cls(**values)
 
     @classmethod

@@ -16,7 +16,7 @@ from terrainforge.cluster import cluster_contacts
 from terrainforge.contact import Contacts, detect_contacts, plausible_supports
 from terrainforge.dataset import ClipRecord, Primitive
 from terrainforge.expand import expand_boxes
-from terrainforge.fit import BoxFit, fit_boxes, merge_overlapping
+from terrainforge.fit import BoxFit, fit_boxes, merge_overlapping, travel_path
 from terrainforge.floor import estimate_floor, split_floor
 from terrainforge.geometry import matrix_to_quat
 from terrainforge.motion import Motion
@@ -65,7 +65,7 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams()) -> A
     candidates = plausible_supports(candidates, params.contact)
     supports = filter_penetrating(candidates, rep, floor_z, params.penetration)
     labels = cluster_contacts(supports, params.cluster)
-    travel = rep.root_pos[:, :2]
+    travel = travel_path(rep.root_pos[:, :2], rep.fps, params.fit)
     fits = fit_boxes(supports, labels, floor_z, params.fit, travel)
     if fits:
         volume = RobotVolume.from_replay(rep, supports.link_names)

@@ -192,3 +192,15 @@ def test_a_hand_on_a_carried_box_makes_no_primitive(g1_model):
     annotation = annotate_replay(replay(carry_box(), g1_model))
     assert annotation.primitives == ()
     assert annotation.floor_z == pytest.approx(0.0, abs=0.01)
+
+
+@pytest.mark.parametrize("bad", [{"contact": {"decel_window": -0.2}}, {"replay": {"spacing": 0}},
+                                 {"contact": {"polyorder": 50}}, {"floor": {"band": float("nan")}},
+                                 {"cluster": {"up_cos": 1.5}}])
+def test_out_of_range_parameters_are_refused(bad):
+    from terrainforge.params import ParamsError, PipelineParams
+    stage, table = next(iter(bad.items()))
+    name = next(iter(table))
+    with pytest.raises(ParamsError, match=f"{stage}.{name}"):
+        PipelineParams.from_dict(bad)
+    PipelineParams.from_dict({"replay": {"seed": 0}})     # zero is a valid seed
