@@ -24,6 +24,11 @@ from terrainforge.penetration import RobotVolume
 @dataclass(frozen=True)
 class ExpandParams:
     """max_growth: furthest (m) a side face moves out; iterations: binary-search steps.
+    crossed_growth: furthest (m) the faces across the travel move out on a support the feet alone
+        stood on while the robot travelled over it (a tread): it was walked onto from behind and
+        off ahead, so where its soles stop is the best evidence of its depth; beyond them lie the
+        neighbouring treads' nose and riser, which a face grown up to the robot would cover (a
+        foot on a 0.25 m tread overhangs it, and the other foot stands elsewhere on the next).
     tolerance: depth (m) by which the robot may touch the box its contacts imply (its own contact
         surface included), at most tolerance_share of a proxy's radius (a 1 cm sole capsule may
         not lie wholly inside a box: a foot standing on the floor next to a tread). growth_tolerance: the same for the volume added by growth, for every link
@@ -64,6 +69,7 @@ class ExpandParams:
         of their own minimum-area rectangles a fraction of a degree apart."""
 
     max_growth: float = 0.2
+    crossed_growth: float = 0.02
     iterations: int = 10
     tolerance: float = 0.01
     tolerance_share: float = 0.5
@@ -324,7 +330,8 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
                 margin = np.full(3, params.obstacle_margin)
                 margin[axis] = 0.0
                 return g <= 0 or caps.clear(l, h, strict=True, margin=margin)
-            g = _search(grown_clear, 0.0, params.max_growth, params.iterations)
+            reach = params.crossed_growth if fit.crossed and axis == 0 else params.max_growth
+            g = _search(grown_clear, 0.0, reach, params.iterations)
             (hi if side > 0 else lo)[axis] += side * g
     if thin:
         # a table top first spreads as a slab, then reaches down as far as nothing passes beneath

@@ -80,6 +80,7 @@ class BoxFit:
     rotation: np.ndarray
     members: np.ndarray      # indices into the contacts
     horizontal: bool
+    crossed: bool = False    # stood on by the feet alone and aligned with the travel (axis 0)
 
 
 def tangent_frame(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -176,6 +177,7 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
         c, s = np.cos(angle), np.sin(angle)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     else:
+        heading = None
         points = contacts.position[members]
         touching = np.ones(len(members), bool)
         rotation = tangent_frame(points, support)
@@ -203,7 +205,8 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
         centre_local = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, face - thickness / 2])
         center = origin + rotation @ centre_local
         half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, thickness / 2])
-    return [BoxFit(center=center, half_size=half, rotation=rotation, members=members, horizontal=bool(horizontal))]
+    return [BoxFit(center=center, half_size=half, rotation=rotation, members=members, horizontal=bool(horizontal),
+                   crossed=bool(horizontal and heading is not None))]
 
 
 def one_sided_seat(fit: BoxFit, contacts: Contacts, params: FitParams) -> bool:
