@@ -77,6 +77,10 @@ class ContactParams:
         while tracking jitter breaks a stance for a frame or two); and since its previous stance the foot moved by at least
         min_step (m) relative to the other foot (a footfall ends a swing; a body that rises with
         both feet fixed to it stepped on nothing). Standing at the first frame is a stance too.
+        stance_pelvis: least median height (m) of the pelvis above the foot's lowest point in a
+        stance: the G1's pelvis stands 0.79 m above its soles, and a foot carries the body only with
+        the hips over it; with the pelvis lower than half that the body sits, kneels, crawls or lies,
+        its weight is on the seat, the knees or the hands, which make their own (impact) contacts.
         sole_band: in a stance, the foot's samples facing down whose mean height lies within this
         band (m) of the foot's lowest point make its contacts (a sole pitched 8 degrees over its
         0.15 m length).
@@ -119,6 +123,7 @@ class ContactParams:
     stance_min_duration: float = 0.15
     stance_drift: float = 0.04
     stance_gap: float = 0.15
+    stance_pelvis: float = 0.4
     min_step: float = 0.05
     sole_band: float = 0.02
     ankle_reach: float = 0.15
@@ -365,7 +370,8 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
                 ok = True                       # the same stance at the same level, cut by skating
             else:
                 ok = bool(np.linalg.norm(rel[a] - rel[prev_end]) >= params.min_step)
-            if ok and b - a + 1 >= shortest:
+            carried = float(np.median(replay.root_pos[a:b + 1, 2] - sole[a:b + 1])) >= params.stance_pelvis
+            if ok and carried and b - a + 1 >= shortest:
                 accepted.append((a, b))
             prev_end, prev_ok, prev_level = b, ok, level
         out[f] = accepted
