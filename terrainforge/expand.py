@@ -69,7 +69,7 @@ class ExpandParams:
         of their own minimum-area rectangles a fraction of a degree apart."""
 
     max_growth: float = 0.2
-    crossed_growth: float = 0.02
+    crossed_growth: float = 0.2
     iterations: int = 10
     tolerance: float = 0.01
     tolerance_share: float = 0.5

@@ -43,7 +43,7 @@ class FitParams:
         merge_gap (m) of each other and together fill at least merge_fill of their union's
         minimum-area rectangle are merged into one (a split that growth has filled back in); boxes
         whose footprints overlap always are.
-    travel_min: a support stood on by the feet alone is aligned with the root's plan travel over
+    travel_min: a support stood on by one foot alone is aligned with the root's plan travel over
         its contacts' frames when the root moved at least this far (m): one climbs a tread facing
         its riser, so its edges are square to the travel, while a sole patch's own rectangle has the
         foot's yaw (feet splay 10-20 degrees, and a patch on a 0.25 m deep tread is foot-sized).
@@ -172,7 +172,10 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
         if touching.sum() < 3:
             touching = np.ones(len(members), bool)
         heading = travel_angle(contacts, members, travel, params)
-        angle = plan_angle(points[touching, :2]) if heading is None else heading
+        # two feet side by side on a support give a patch square to the travel already; one foot's
+        # patch has that foot's yaw
+        one_foot = len(np.unique(contacts.link[members])) == 1
+        angle = heading if heading is not None and one_foot else plan_angle(points[touching, :2])
         angle = (angle + np.pi / 2) % np.pi - np.pi / 2   # a box's yaw is defined modulo pi
         c, s = np.cos(angle), np.sin(angle)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
