@@ -16,7 +16,7 @@ from terrainforge.cluster import cluster_contacts
 from terrainforge.contact import Contacts, detect_contacts, plausible_supports
 from terrainforge.dataset import ClipRecord, Primitive
 from terrainforge.expand import expand_boxes
-from terrainforge.fit import BoxFit, fit_boxes, merge_overlapping
+from terrainforge.fit import BoxFit, fit_boxes, merge_overlapping, travel_path
 from terrainforge.floor import estimate_floor, split_floor
 from terrainforge.geometry import matrix_to_quat
 from terrainforge.motion import Motion
@@ -69,11 +69,12 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
     candidates = plausible_supports(candidates, params.contact)
     supports = filter_penetrating(candidates, rep, floor_z, params.penetration)
     labels = cluster_contacts(supports, params.cluster)
-    fits = fit_boxes(supports, labels, floor_z, params.fit)
+    travel = travel_path(rep.root_pos[:, :2], rep.fps, params.fit)
+    fits = fit_boxes(supports, labels, floor_z, params.fit, travel)
     if fits:
         volume = RobotVolume.from_replay(rep, supports.link_names)
         fits = expand_boxes(fits, volume, supports, floor_z, params.expand)
-        fits, merged = merge_overlapping(fits, supports, floor_z, params.fit)
+        fits, merged = merge_overlapping(fits, supports, floor_z, params.fit, travel=travel)
         if any(merged):
             regrown = expand_boxes([f for f, m in zip(fits, merged) if m], volume, supports, floor_z,
                                    params.expand)
