@@ -511,16 +511,19 @@ def show_table(report: dict, console) -> None:
 
 def write_report(report: dict, out: Path) -> None:
     (out / "report.json").write_text(json.dumps(_clean(report), indent=1, default=_json_default) + "\n")
+    suite = ("real clips only (--real-only)" if report["config"].get("real_only") else
+             f"Seed {report['config']['seed']}, {report['instances_per_family']} instances per family")
     lines = ["# terrainforge bench", "",
-             f"Seed {report['config']['seed']}, {report['instances_per_family']} instances per family "
+             f"{suite} "
              f"({'quick' if report['config']['quick'] else 'full'} suite). `ours`: the annotation pipeline's "
              "boxes; `baseline`: 2.5D height field (plateaus, merging, carving) on the detected contacts "
              "above the floor; `baseline_sup`: the same height field on our filtered supports (reference). "
              "Rows `<family>+art`: the same instances with real-motion artefacts (terrainforge.synth.artefacts; `overall+art` pools them). "
              "Metric definitions: docs/bench.md.", ""]
     if report.get("real"):
-        lines += real_markdown(report["real"]) + ["", "## Synthetic scenes", ""]
+        lines += real_markdown(report["real"])
     if report["summary"]:
+        lines += ["", "## Synthetic scenes", ""] if report.get("real") else []
         lines += ["| " + " | ".join(["family", "method", "n"] + [label for _, label, _, _ in COLUMNS]) + " |",
                  "|" + "---|" * (3 + len(COLUMNS))]
         lines += ["| " + " | ".join(row) + " |" for row in table_rows(report)]
