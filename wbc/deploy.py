@@ -2,10 +2,10 @@
 
 Used by `wbc eval`, `wbc export` (the ONNX graph is `DeploymentStep` traced) and `wbc play`.
 
-* **Observations.** The reference-root translation relative to the robot (frame entries 38:41 of
-  each 44-d reference frame) needs the robot's global position, which the hardware does not have:
-  it is zeroed on every frame of every step, whatever the caller passes (in training it was
-  masked w.p. 2/3). No observation noise, no domain randomization.
+* **Observations.** The reference-root translation relative to the robot (block ``root_pos`` of
+  each reference frame, ``wbc.layout.REF_FRAME``) needs the robot's global position, which the
+  hardware does not have: it is zeroed on every frame of every step, whatever the caller passes
+  (in training it was masked w.p. 2/3). No observation noise, no domain randomization.
 * **Command filter** (`wbc.model.command_filter`), inside the step: the GMM the core predicted at
   the previous step picks the most responsible mode; a command outside the Mahalanobis radius
   ``radius`` of it is retracted radially onto the ellipsoid; the first step after a reset is

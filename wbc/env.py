@@ -19,7 +19,8 @@ from wbc.config import EnvConfig
 from wbc.data import DT, AdaptiveSampler, MotionLibrary
 from wbc.layout import CRITIC, HISTORY, NUM_FUTURE_FRAMES, PROP, REF_DIM, REF_FRAME
 from wbc.observations import (
-    axis_angle_quat, cross, proprioception, quat_mul, quat_rotate, quat_rotate_inv, yaw_of, yaw_quat)
+    axis_angle_quat, cross, proprioception, quat_mul, quat_rotate, reference_static, reference_window, yaw_of,
+    yaw_quat)
 from wbc.rewards import ANCHOR, TrackState, body_position_error, compute_rewards, recovery_gate
 from wbc.robot_sim import (
     FOOT_BODIES, build_scene, copy_model, default_joint_pose, lift_out_of_contact, link_bodies,
@@ -127,19 +128,12 @@ class TrackingEnv:
     resumes_episodes = True
 
     def _precompute_reference(self) -> None:
-        """Per library frame, the state-independent parts of a 44-d reference frame (joint
-        positions minus default, frame-to-frame root step in the previous root frame, gravity in
-        the reference-root frame) and the reference-root rotation matrix."""
-        lib = self.library
-        q, p = lib.qpos[:, 3:7], lib.qpos[:, :3]
-        F = REF_FRAME
-        static = np.zeros((len(lib.qpos), F.size))
-        static[:, F["joint_pos"]] = lib.qpos[:, 7:] - self.default_pose
-        prev = np.maximum(np.arange(len(q)) - 1, 0)    # a clip's first frame is never a "next" frame
-        static[:, F["root_step"]] = quat_rotate_inv(q[prev], p - p[prev])
-        static[:, F["gravity"]] = quat_rotate_inv(q, np.broadcast_to([0.0, 0.0, -1.0], p.shape))
-        self._ref_static = static
-        self._ref_root_mat = quat_to_matrix(q)
+        """Per library frame, the state-independent parts of a reference frame
+        (`wbc.observations.reference_static`) and the reference-root rotation matrix."""
+        qpos = self.library.qpos
+        prev = np.maximum(np.arange(len(qpos)) - 1, 0)    # a clip's first frame is never a "next" frame
+        self._ref_static = reference_static(qpos, qpos[prev], self.default_pose)
+        self._ref_root_mat = quat_to_matrix(qpos[:, 3:7])
         self._offs = np.arange(1, NUM_FUTURE_FRAMES + 1)[None]
 
     def _link_mask(self, clip) -> np.ndarray:
@@ -273,10 +267,7 @@ class TrackingEnv:
         mats = b["xmat"][sel].reshape(n, -1, 3, 3)
         root_r = mats[:, ANCHOR]                                             # anchor = root (pelvis)
         root_rt = np.swapaxes(root_r, 1, 2)
-        win[..., F["root_rot6d"]] = (root_rt[:, None] @ self._ref_root_mat[idx])[..., :2].reshape(n, f, 6)
-        root_pos = b["qpos"][sel, :3]
-        win[..., F["root_pos"]] = (lib.qpos[idx, :3] - root_pos[:, None]) @ root_r   # R^T v as row vectors
-        ref_clean = win.reshape(n, REF_DIM).astype(np.float32)
+        ref_clean = reference_window(win, lib.qpos[idx, :3], self._ref_root_mat[idx], b["qpos"][sel, :3], root_r)
         ref = ref_clean.copy()
         if noise and cfg.randomize and cfg.ref_noise > 0:
             ref += dr.reference_noise(self.rng, ref.shape, cfg.ref_noise)

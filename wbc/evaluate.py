@@ -23,6 +23,7 @@ from wbc.env import TrackingEnv
 from wbc.metrics import Rollout, SuccessCriterion, rollout_metrics
 from wbc.robot_sim import TRACKED_BODIES
 from wbc.splits import BENCHMARKS, HOLDOUT_FRACTION, HOLDOUT_SEED, benchmark_records, read_records, split_records
+from wbc.tracking_check import evaluation_config
 
 BASE, TORSO = TRACKED_BODIES.index("pelvis"), TRACKED_BODIES.index("torso_link")
 #: table columns: key, header, format
@@ -39,13 +40,13 @@ class EvalError(RuntimeError):
 
 
 def eval_env_config(fallen: bool, base: EnvConfig | None = None) -> EnvConfig:
-    """The evaluation env: no randomization or reset noise, no failure terminations or time-out
-    (clips run to their end); for the Fall benchmark every start is fallen at the curriculum's
-    final bound (inclination uniform in [pi/4, pi/2])."""
-    base = base or EnvConfig()
-    return replace(base, randomize=False, termination_thresholds=(), episode_seconds=1e9,
-                   recovery_seconds=1e9, reset_pos_noise=0.0, reset_yaw_noise=0.0, reset_joint_noise=0.0,
-                   fall_prob=1.0 if fallen else 0.0, fall_inclination_start=base.fall_inclination_max)
+    """The evaluation env: `wbc.tracking_check.evaluation_config` (no randomization or reset
+    noise; the failure rows are evaluated but end no episode) without time-out or recovery
+    time limit (clips run to their end); for the Fall benchmark every start is fallen at the
+    curriculum's final bound (inclination uniform in [pi/4, pi/2])."""
+    base = evaluation_config(base)
+    return replace(base, episode_seconds=1e9, recovery_seconds=1e9, fall_prob=1.0 if fallen else 0.0,
+                   fall_inclination_start=base.fall_inclination_max)
 
 
 class _ClipQueue:
@@ -75,8 +76,8 @@ class EvalEnv(TrackingEnv):
 
     def __init__(self, library: MotionLibrary, num_envs: int, fallen: bool = False,
                  num_threads: int = 1, base_cfg: EnvConfig | None = None):
-        super().__init__(library, num_envs, cfg=eval_env_config(fallen, base_cfg), seed=0, num_threads=num_threads)
-        self.sampler = _ClipQueue(library.num_clips)
+        super().__init__(library, num_envs, cfg=eval_env_config(fallen, base_cfg), seed=0, num_threads=num_threads,
+                         sampler=_ClipQueue(library.num_clips))
         self.snapshot: dict = {}
 
     def _finish_range(self, lo: int, hi: int):

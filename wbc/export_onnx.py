@@ -16,7 +16,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from wbc.data import DT
 from wbc.deploy import INPUT_NAMES, OUTPUT_NAMES, DeploymentStep, deployment_ref_mask
+from wbc.layout import PROP, REF_FRAME, Layout
 
 OPSET = 17
 INSTALL_HINT = "ONNX export needs onnx and onnxruntime (dependencies of terrainforge): pip install -e ."
@@ -26,20 +28,31 @@ class ExportError(RuntimeError):
     """A problem the user can fix (missing dependency, bad checkpoint); no traceback."""
 
 
+#: the exported names of the observation blocks (a deployment contract: a name changes only
+#: with the block's meaning), keyed by their names in ``wbc.layout``
+PROP_NAMES = {"projected_gravity": "projected_gravity", "root_ang_vel": "root_angular_velocity",
+              "torso_acc": "torso_accelerometer", "joint_pos": "joint_pos_minus_default",
+              "joint_vel": "joint_vel"}
+REF_FRAME_NAMES = {"joint_pos": "joint_pos_minus_default", "root_rot6d": "root_rotation_6d_rel_robot",
+                   "root_step": "root_step_in_prev_ref_root_frame",
+                   "root_pos": "root_translation_rel_robot (zeroed in the graph)",
+                   "gravity": "gravity_in_ref_root_frame"}
+
+
+def _ranges(layout: Layout, names: dict) -> list[list]:
+    """[[exported name, start, stop], ...] of every block of `layout`, in vector order."""
+    return [[names[n], layout[n].start, layout[n].stop] for n in layout.names]
+
+
 def observation_layout(cfg) -> dict:
-    """Names and index ranges of the policy's inputs (docs/wbc-env.md, Observations)."""
-    joints = _joint_names()
+    """Names and index ranges of the policy's inputs (docs/wbc-env.md, Observations), read from
+    the tables of ``wbc.layout``."""
     return {
-        "prop": [["projected_gravity", 0, 3], ["root_angular_velocity", 3, 6],
-                 ["torso_accelerometer", 6, 9], ["joint_pos_minus_default", 9, 38],
-                 ["joint_vel", 38, 67]],
+        "prop": _ranges(PROP, PROP_NAMES),
         "prev_action": [["previous_action_normalized", 0, cfg.action_dim]],
-        "ref_frame": [["joint_pos_minus_default", 0, 29], ["root_rotation_6d_rel_robot", 29, 35],
-                      ["root_step_in_prev_ref_root_frame", 35, 38],
-                      ["root_translation_rel_robot (zeroed in the graph)", 38, 41],
-                      ["gravity_in_ref_root_frame", 41, 44]],
-        "ref_frames": cfg.ref_dim // 44, "ref_frame_dt": 0.02,
-        "joint_order": joints,
+        "ref_frame": _ranges(REF_FRAME, REF_FRAME_NAMES),
+        "ref_frames": cfg.ref_dim // REF_FRAME.size, "ref_frame_dt": DT,
+        "joint_order": _joint_names(),
         "action": "target = default_pose + action_scale * action (radians), clipped to the joint range",
     }
 
@@ -60,8 +73,8 @@ def metadata(step: DeploymentStep, env_cfg=None) -> dict[str, str]:
         "kp": g["kp"].tolist(), "kd": g["kd"].tolist(), "effort_limit": g["effort"].tolist(),
         "action_scale": g["action_scale"].tolist(),
         "default_pose": default_joint_pose(env_cfg.default_pose).tolist(),
-        "control_hz": 50, "observation_layout": observation_layout(cfg),
-        "ref_mask": deployment_ref_mask(cfg.ref_dim // 44).tolist(),
+        "control_hz": round(1.0 / DT), "observation_layout": observation_layout(cfg),
+        "ref_mask": deployment_ref_mask(cfg.ref_dim // REF_FRAME.size).tolist(),
         "kv_cache_shape": ["layers", "batch", "heads", "window", "head_dim"],
         "layers": cfg.num_layers, "heads": cfg.num_heads, "head_dim": hd, "window": cfg.window,
         "gmm_components": cfg.gmm_components, "latent_dim": cfg.latent_dim,

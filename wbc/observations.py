@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wbc.layout import PROP
+from wbc.layout import PROP, REF_FRAME
 
 # ---------------------------------------------------------------------------------------------
 # Batched rotation helpers (..., 4) quaternions w x y z, (..., 3, 3) matrices
@@ -107,3 +107,36 @@ def proprioception(root_quat, base_ang_vel, torso_acc, joint_pos_rel, joint_vel)
     for name in PROP.names:
         out[:, PROP[name]] = values[name]
     return out
+
+
+def reference_static(ref_qpos: np.ndarray, prev_qpos: np.ndarray, default_pose: np.ndarray) -> np.ndarray:
+    """(..., REF_FRAME.size) float64: the state-independent blocks of reference frames, in the
+    blocks of ``wbc.layout.REF_FRAME``: joint positions minus the default pose, frame-to-frame
+    root step (in the previous frame's root frame), gravity in the reference-root frame; the
+    robot-relative blocks (``root_rot6d``, ``root_pos``) are left zero for `reference_window`.
+
+    ref_qpos, prev_qpos (..., 36): each frame and the frame before it; default_pose (29,)."""
+    F = REF_FRAME
+    q, p = ref_qpos[..., 3:7], ref_qpos[..., :3]
+    out = np.zeros(ref_qpos.shape[:-1] + (F.size,))
+    out[..., F["joint_pos"]] = ref_qpos[..., 7:] - default_pose
+    out[..., F["root_step"]] = quat_rotate_inv(prev_qpos[..., 3:7], p - prev_qpos[..., :3])
+    out[..., F["gravity"]] = quat_rotate_inv(q, np.broadcast_to(GRAVITY, p.shape))
+    return out
+
+
+def reference_window(static: np.ndarray, ref_root_pos: np.ndarray, ref_root_mat: np.ndarray,
+                     robot_root_pos: np.ndarray, robot_root_mat: np.ndarray) -> np.ndarray:
+    """c_t (N, F * REF_FRAME.size) float32: F reference frames relative to the robot root.
+
+    Fills the robot-relative blocks of `static` (N, F, 44) (from `reference_static`; written in
+    place): the reference-root rotation relative to the robot root (6D: the first two columns of
+    R_robot^T R_ref) and the reference-root position relative to the robot root, in the robot
+    root frame. ref_root_pos (N, F, 3), ref_root_mat (N, F, 3, 3), robot_root_pos (N, 3),
+    robot_root_mat (N, 3, 3). The training env and the live tracker both build their window here."""
+    F = REF_FRAME
+    n, f = static.shape[:2]
+    root_rt = np.swapaxes(robot_root_mat, 1, 2)
+    static[..., F["root_rot6d"]] = (root_rt[:, None] @ ref_root_mat)[..., :2].reshape(n, f, 6)
+    static[..., F["root_pos"]] = (ref_root_pos - robot_root_pos[:, None]) @ robot_root_mat  # R^T v as rows
+    return static.reshape(n, f * F.size).astype(np.float32)

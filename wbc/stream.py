@@ -23,10 +23,13 @@ from terrainforge.dataset import ClipRecord
 from wbc.config import EnvConfig
 from wbc.data import DT
 from wbc.deploy import DeployedPolicy
-from wbc.observations import proprioception, reference_window
+from terrainforge.geometry import quat_to_matrix
+from wbc.layout import ACTION_DIM, NUM_FUTURE_FRAMES
+from wbc.observations import proprioception, reference_static, reference_window
+from wbc.rewards import ANCHOR
 from wbc.robot_sim import build_scene, default_joint_pose, lowest_collision_z, set_boxes
 
-LOOKAHEAD_FRAMES = 10          # 0.2 s at 50 Hz
+LOOKAHEAD_FRAMES = NUM_FUTURE_FRAMES          # 0.2 s at 50 Hz: the reference window's frames
 
 
 class LiveTracker:
@@ -48,11 +51,11 @@ class LiveTracker:
         self.scale = L.gains["action_scale"]
         self.buffer: deque = deque()
         self.prev_frame: np.ndarray | None = None      # the frame before the oldest buffered one
-        self.action = np.zeros(29)
+        self.action = np.zeros(ACTION_DIM)
         # The training env's `prev_action` observation after step t is a_{t-1} (its step shifts
         # action -> prev_action before storing the new action, then observes prev_action);
         # deployment must match what the policy was trained on. Flagged for the env's owner.
-        self.observed_action = np.zeros(29)
+        self.observed_action = np.zeros(ACTION_DIM)
         self.started = False
         self.history: list[tuple[np.ndarray, np.ndarray]] = []
 
@@ -83,18 +86,19 @@ class LiveTracker:
         d.ctrl[L.actuator_of_joint] = self.default_pose
         mujoco.mj_forward(m, d)
         self.policy.reset(num_envs=1)
-        self.action, self.observed_action = np.zeros(29), np.zeros(29)
+        self.action, self.observed_action = np.zeros(ACTION_DIM), np.zeros(ACTION_DIM)
         self.prev_frame = self.buffer[0]
         self.started = True
 
     def observation(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(prop (1, 67), prev_action (1, 29), ref (1, 440)) of the current state and buffer."""
         m, d, L = self.model, self.data, self.layout
-        future = np.stack([self.buffer[i] for i in range(1, LOOKAHEAD_FRAMES + 1)])        # (10, 36)
-        before = np.stack([self.buffer[i] for i in range(0, LOOKAHEAD_FRAMES)])
-        ref = reference_window(
-            (future[:, 7:] - self.default_pose)[None], future[None, :, :3], future[None, :, 3:7],
-            before[None, :, :3], before[None, :, 3:7], d.qpos[None, :3], d.qpos[None, 3:7])
+        frames = np.stack([self.buffer[i] for i in range(LOOKAHEAD_FRAMES + 1)])          # (11, 36)
+        future, before = frames[1:], frames[:-1]
+        # as the env: the robot root's rotation is the anchor body's (pelvis) world matrix
+        root_mat = d.xmat[L.tracked_body[ANCHOR]].reshape(1, 3, 3)
+        ref = reference_window(reference_static(future, before, self.default_pose)[None], future[None, :, :3],
+                               quat_to_matrix(future[:, 3:7])[None], d.qpos[None, :3], root_mat)
         acc = d.sensordata[L.torso_acc_sensor:L.torso_acc_sensor + 3]
         prop = proprioception(d.qpos[None, 3:7], d.qvel[None, 3:6], acc[None],
                               (d.qpos[L.joint_qpos] - self.default_pose)[None], d.qvel[None, L.joint_dof])

@@ -9,6 +9,7 @@ import torch
 
 from wbc.config import PRESETS
 from wbc.deploy import DeployedPolicy
+from wbc.layout import ACTION_DIM, NUM_FUTURE_FRAMES, PROP, REF_DIM, REF_FRAME
 from wbc.model import BehaviorWorldModel, TrackingPolicy
 
 
@@ -26,8 +27,8 @@ def _model(seed=0):
 
 
 def _inputs(rng, n):
-    return (rng.normal(size=(n, 67)).astype(np.float32), rng.normal(size=(n, 29)).astype(np.float32),
-            rng.normal(size=(n, 440)).astype(np.float32))
+    return (rng.normal(size=(n, PROP.size)).astype(np.float32), rng.normal(size=(n, ACTION_DIM)).astype(np.float32),
+            rng.normal(size=(n, REF_DIM)).astype(np.float32))
 
 
 def _rollout(policies, steps=45, n=3, reset_at=(17, 30), radius_masks=False):
@@ -63,7 +64,8 @@ def test_the_deployed_policy_never_sees_the_root_translation():
     for _ in range(5):
         prop, prev, ref = _inputs(rng, 2)
         other = ref.copy()
-        other.reshape(2, 10, 44)[:, :, 38:41] = rng.normal(size=(2, 10, 3)) * 10
+        other.reshape(2, NUM_FUTURE_FRAMES, REF_FRAME.size)[:, :, REF_FRAME["root_pos"]] = \
+            rng.normal(size=(2, NUM_FUTURE_FRAMES, 3)) * 10
         np.testing.assert_array_equal(p1.act(prop, prev, ref), p2.act(prop, prev, other))
 
 

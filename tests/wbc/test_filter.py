@@ -7,6 +7,7 @@ import torch
 
 from wbc.config import PRESETS
 from wbc.deploy import DeploymentStep
+from wbc.layout import ACTION_DIM, PROP, REF_DIM
 from wbc.model import BehaviorWorldModel, command_filter
 
 D, K = 64, 4
@@ -86,7 +87,7 @@ def test_deployment_step_filters_with_the_preceding_prediction():
     model = BehaviorWorldModel(PRESETS["tiny"])
     step = DeploymentStep(model, radius=3.0)
     state = step.initial_state(1)
-    x = (torch.randn(1, 67), torch.zeros(1, 29), torch.randn(1, 440))
+    x = (torch.randn(1, PROP.size), torch.zeros(1, ACTION_DIM), torch.randn(1, REF_DIM))
     out = step(*x, torch.tensor([True]), *state)
     assert not bool(out[-2])                                   # first step: unfiltered
     # second step: the GMM it is judged against is the one the first step predicted
