@@ -166,9 +166,16 @@ def annotate_clip(clip: ClipInput, model, params: PipelineParams, format: str | 
                                  fill_missing_joints=fill_missing_joints)
     annotation = annotate_motion(motion, model, params)
     record = to_record(annotation, motion, clip.clip_id, clip.source)
+    notes = []
     if motion.joints_filled:
-        record.extra["notes"] = [f"{len(motion.joints_filled)} missing joint(s) set to the default pose: "
-                                 f"{', '.join(motion.joints_filled)}"]
+        notes.append(f"{len(motion.joints_filled)} missing joint(s) set to the default pose: "
+                     f"{', '.join(motion.joints_filled)}")
+    if motion.fps_assumed:
+        # the same clip read at another rate gives other supports: say so, and store it
+        notes.append(f"frame rate assumed {motion.source_fps:g} fps (the file carries none; "
+                     f"give --fps or a <file>.json sidecar)")
+    if notes:
+        record.extra["notes"] = notes
     return record
 
 

@@ -65,6 +65,8 @@ SCHEMA = pa.schema([
     ("penetration_max", pa.float32()),        # deepest robot entry into the clip's own primitives (m)
     ("penetration_rate", pa.float32()),       # share of frames entering them deeper than 1 cm
     ("contacts_on_support", pa.float32()),    # share of detected contacts within 2 cm of a primitive or the floor
+    ("source_fps", pa.float32()),             # the input's frame rate (before resampling to fps)
+    ("source_fps_assumed", pa.bool_()),       # true when that rate was a default, not read (headerless CSV)
 ])
 VALIDATION_COLUMNS = ("penetration_max", "penetration_rate", "contacts_on_support")
 
@@ -122,6 +124,8 @@ class ClipRecord:
     penetration_max: float = 0.0
     penetration_rate: float = 0.0
     contacts_on_support: float = float("nan")
+    source_fps: float = float("nan")
+    source_fps_assumed: bool = False
     extra: dict = field(default_factory=dict)
 
     @property
@@ -150,6 +154,8 @@ def records_to_table(records: Sequence[ClipRecord]) -> pa.Table:
         "penetration_max": [float(r.penetration_max) for r in records],
         "penetration_rate": [float(r.penetration_rate) for r in records],
         "contacts_on_support": [float(r.contacts_on_support) for r in records],
+        "source_fps": [float(r.source_fps) for r in records],
+        "source_fps_assumed": [bool(r.source_fps_assumed) for r in records],
     }
     arrays = []
     for name in SCHEMA.names:
@@ -343,7 +349,9 @@ def records_from_table(table: pa.Table) -> list[ClipRecord]:
             num_contact_points=row.get("num_contact_points") or 0,
             penetration_max=_or(row.get("penetration_max"), 0.0),
             penetration_rate=_or(row.get("penetration_rate"), 0.0),
-            contacts_on_support=_or(row.get("contacts_on_support"), float("nan"))))
+            contacts_on_support=_or(row.get("contacts_on_support"), float("nan")),
+            source_fps=_or(row.get("source_fps"), float("nan")),
+            source_fps_assumed=bool(row.get("source_fps_assumed") or False)))
     return records
 
 

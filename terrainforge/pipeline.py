@@ -100,4 +100,6 @@ def to_record(annotation: Annotation, motion: Motion, clip_id: str, source: str)
                       num_contact_points=len(annotation.supports),
                       penetration_max=annotation.validation.penetration_max,
                       penetration_rate=annotation.validation.penetration_rate,
-                      contacts_on_support=annotation.validation.contacts_on_support)
+                      contacts_on_support=annotation.validation.contacts_on_support,
+                      source_fps=float("nan") if motion.source_fps is None else float(motion.source_fps),
+                      source_fps_assumed=bool(motion.fps_assumed))

@@ -371,3 +371,29 @@ def test_all_omniretarget_files_annotate(tmp_path, g1_model):
     found = discover([omni_dir()])
     assert sorted(c.source for c in found.clips) == [f"{n}.npz" for n in OMNI_CLIPS] and found.failures == []
     assert annotate([str(omni_dir())], str(tmp_path / "o.parquet"), quiet=True, workers=1) == 0
+
+
+def test_assumed_frame_rate_is_said_and_stored(tmp_path, capsys):
+    """A headerless CSV read without --fps or a sidecar: the summary says the rate was assumed and
+    the dataset stores it; with --fps the same clip is stored as read at that rate."""
+    import json
+
+    from constructed import hop_onto
+    from terrainforge import commands
+    from terrainforge.dataset import read_dataset
+    from terrainforge.loaders import write_unitree_csv
+
+    corpus = tmp_path / "c"
+    corpus.mkdir()
+    write_unitree_csv(corpus / "hop.csv", hop_onto(0.2, rest=1.0).qpos)   # no sidecar: no rate
+    code = commands.annotate([str(corpus)], str(tmp_path / "a.parquet"), json_out=True, workers=1)
+    summary = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert [n["source"] for n in summary["notes"]] == ["hop.csv"]
+    assert "frame rate assumed 30 fps" in summary["notes"][0]["note"]
+    table = read_dataset(tmp_path / "a.parquet", ["source_fps", "source_fps_assumed"]).to_pylist()
+    assert table == [{"source_fps": 30.0, "source_fps_assumed": True}]
+    code = commands.annotate([str(corpus)], str(tmp_path / "b.parquet"), json_out=True, workers=1, fps=50)
+    assert code == 0 and json.loads(capsys.readouterr().out)["notes"] == []
+    table = read_dataset(tmp_path / "b.parquet", ["source_fps", "source_fps_assumed"]).to_pylist()
+    assert table == [{"source_fps": 50.0, "source_fps_assumed": False}]
