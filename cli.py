@@ -149,6 +149,8 @@ def train(
                                                       "cuda falls back to cpu with a note when no GPU is present)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
     holdout: bool = typer.Option(False, "--holdout", help="Leave out the clips `wbc eval` holds out (seeded split)."),
+    model: str = typer.Option("bwm", "--model", help="bwm (behaviour world model) | mlp (the \"w/o BWM\" ablation); new runs only."),
+    no_terrain: bool = typer.Option(False, "--no-terrain", help="Train only on clips without primitives; new runs only."),
 ):
     """Train the behaviour world model tracker with PPO."""
     from wbc.train import TrainError, train as run_training
@@ -156,7 +158,8 @@ def train(
     try:
         run_training(data, out, preset_name=preset, num_envs=envs, iterations=iterations, resume=resume,
                      seed=seed, num_threads=threads, save_every=save_every, quiet=quiet,
-                     model_overrides=overrides, holdout=holdout, device=device)
+                     model_overrides=overrides, holdout=holdout, device=device, model_type=model,
+                     no_terrain=no_terrain)
     except TrainError as error:
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)

@@ -52,6 +52,9 @@ class ModelConfig:
         Clamp of predicted GMM log sigmas.
     critic_hidden : tuple of int, default (512, 256, 128)
         Hidden widths of the critic MLP.
+    mlp_hidden : tuple of int, default (512, 256, 128)
+        Hidden widths of the plain MLP actor (``TrainConfig.model_type = "mlp"``, the report's
+        "w/o BWM" ablation, `wbc.mlp_policy`); unused by the behaviour world model.
     init_noise_std : float, default 1.0
         Initial action standard deviation (learned, state independent).
     normalize_observations : bool, default True
@@ -76,6 +79,7 @@ class ModelConfig:
     gmm_components: int = 4
     gmm_log_sigma_range: tuple[float, float] = (-5.0, 2.0)
     critic_hidden: tuple[int, ...] = (512, 256, 128)
+    mlp_hidden: tuple[int, ...] = (512, 256, 128)
     init_noise_std: float = 1.0
     normalize_observations: bool = True
 
@@ -182,6 +186,11 @@ class TrainConfig:
     device : {"cpu", "cuda"}, default "cpu"
         Where the model update runs; collection (CPU MuJoCo and the batched policy step) stays on
         the CPU. "cuda" without a GPU falls back to the CPU with a one-line note.
+    model_type : {"bwm", "mlp"}, default "bwm"
+        The policy network: the behaviour world model, or the plain MLP actor of the report's
+        "w/o BWM" ablation (`wbc.mlp_policy`, same observations, PPO recipe and critic).
+    no_terrain : bool, default False
+        Train only on clips without primitives (the report's "without terrain data" policy).
     model, ppo, env : ModelConfig, PPOConfig, EnvConfig
         The run's ``config.json`` records all three (the env's reward and termination tables too).
     """
@@ -195,6 +204,8 @@ class TrainConfig:
     collect_torch_threads: int = 1
     update_torch_threads: int = 1
     device: str = "cpu"
+    model_type: str = "bwm"
+    no_terrain: bool = False
     model: ModelConfig = field(default_factory=ModelConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     env: "EnvConfig" = field(default_factory=lambda: EnvConfig())
@@ -222,9 +233,9 @@ def _tuples(cls, d: dict) -> dict:
 PRESETS: dict[str, ModelConfig] = {
     "paper": ModelConfig(),
     "small": ModelConfig(width=128, num_layers=4, num_heads=4, encoder_hidden=(256, 128),
-                         decoder_hidden=(128, 256), critic_hidden=(256, 128)),
+                         decoder_hidden=(128, 256), critic_hidden=(256, 128), mlp_hidden=(256, 128)),
     "tiny": ModelConfig(width=64, num_layers=2, num_heads=2, window=8, ffn_ratio=2,
-                        encoder_hidden=(64,), decoder_hidden=(64,), critic_hidden=(64, 64)),
+                        encoder_hidden=(64,), decoder_hidden=(64,), critic_hidden=(64, 64), mlp_hidden=(64, 64)),
 }
 
 

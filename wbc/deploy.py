@@ -130,12 +130,18 @@ class DeployedPolicy:
             raise ValueError("pass exactly one of step (DeploymentStep) or session (onnxruntime)")
         self.step, self.session = step, session
         self._initial_state = initial_state or step.initial_state
+        # an MLP step (wbc.mlp_policy.MLPDeploymentStep) carries only the episode position
+        self.state_names = getattr(step, "state_names", STATE_NAMES)
         self.reset(num_envs=num_envs)
 
     @classmethod
-    def from_model(cls, model: BehaviorWorldModel, radius: float = DEFAULT_RADIUS,
+    def from_model(cls, model, radius: float = DEFAULT_RADIUS,
                    filter_commands: bool = True, num_envs: int = 1) -> "DeployedPolicy":
-        return cls(step=DeploymentStep(model, radius, filter_commands), num_envs=num_envs)
+        """From a `BehaviorWorldModel`, or an `MLPPolicy` (no command filter: `radius` and
+        `filter_commands` do not apply)."""
+        from wbc.mlp_policy import MLPDeploymentStep, is_world_model
+        step = DeploymentStep(model, radius, filter_commands) if is_world_model(model) else MLPDeploymentStep(model)
+        return cls(step=step, num_envs=num_envs)
 
     @classmethod
     def from_onnx(cls, path, num_envs: int = 1, threads: int = 1) -> "DeployedPolicy":
@@ -165,8 +171,10 @@ class DeployedPolicy:
         else:
             with torch.no_grad():
                 outs = [o.numpy() for o in self.step(*(torch.from_numpy(np.ascontiguousarray(x)) for x in inputs))]
-        judged = ~self.pending_reset & (np.asarray(self.state[3]) > 0)
-        self.state = tuple(outs[1:1 + len(STATE_NAMES)])
+        judged = ~self.pending_reset & (np.asarray(self.state[self.state_names.index("pos")]) > 0)
+        if self.state_names is not STATE_NAMES:
+            judged[:] = False                      # no command filter to judge
+        self.state = tuple(outs[1:1 + len(self.state_names)])
         self.last_retracted = np.asarray(outs[-2], bool)
         self.last_mahalanobis_sq = np.asarray(outs[-1], np.float64)
         self.filtered_steps += judged

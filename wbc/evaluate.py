@@ -27,12 +27,15 @@ from wbc.tracking_check import evaluation_config
 
 BASE, TORSO = TRACKED_BODIES.index("pelvis"), TRACKED_BODIES.index("torso_link")
 #: table columns: key, header, format
-COLUMNS = (("policy", "policy", "{}"), ("benchmark", "benchmark", "{}"), ("r_safe", "R_safe", "{:g}"),
+COLUMNS = (("policy", "policy", "{}"), ("model", "model", "{}"), ("benchmark", "benchmark", "{}"), ("r_safe", "R_safe", "{:g}"),
            ("clips", "clips", "{}"), ("mpkpe_mm", "MPKPE mm", "{:.1f}"), ("root_vel_mm_s", "RootVel mm/s", "{:.1f}"),
            ("root_pos_mm", "RootPos mm", "{:.1f}"), ("sr_pct", "SR %", "{:.1f}"),
            ("jerk_rad_s3", "Jerk rad/s3", "{:.1f}"), ("retracted_pct", "filter acted %", "{:.1f}"),
            ("m2_median", "median M^2", "{:.3g}"),
            ("steps", "steps", "{}"))
+#: what the command filter's columns say for a policy it does not apply to (the MLP ablation)
+NOT_APPLICABLE = "n/a"
+FILTER_COLUMNS = ("r_safe", "retracted_pct", "m2_median")
 
 
 class EvalError(RuntimeError):
@@ -198,7 +201,9 @@ def evaluate(models: dict, records: Sequence, benchmarks: Sequence[str], radius:
              filter_commands: bool = True, num_envs: int = 8, num_threads: int = 1,
              criterion: SuccessCriterion | None = None, quiet: bool = True) -> tuple[list[dict], dict]:
     """Rows (one per policy and benchmark) and per-clip results {policy: {benchmark: [...]}}.
-    `models` maps a policy name to a `BehaviorWorldModel`."""
+    `models` maps a policy name to a `BehaviorWorldModel` or an `MLPPolicy` (its rows say
+    `NOT_APPLICABLE` in the filter's columns)."""
+    from wbc.mlp_policy import is_world_model
     from wbc.robot_sim import build_scene
     layout = build_scene(None, 0)
     per_bench = {b: benchmark_records(records, b, layout.joint_lower, layout.joint_upper) for b in benchmarks}
@@ -212,8 +217,11 @@ def evaluate(models: dict, records: Sequence, benchmarks: Sequence[str], radius:
                 per_clip = rollout_clips(policy, recs, fallen=b == "fall", num_envs=num_envs,
                                          num_threads=num_threads, criterion=criterion, on_steps=advance)
                 clips[name][b] = [{k: v for k, v in c.items() if k != "_m2"} for c in per_clip]
-                rows.append({"policy": name, "benchmark": b, "r_safe": radius if filter_commands else float("inf"),
-                             **aggregate(per_clip)})
+                row = {"policy": name, "model": "bwm" if is_world_model(model) else "mlp", "benchmark": b,
+                       "r_safe": radius if filter_commands else float("inf"), **aggregate(per_clip)}
+                if row["model"] == "mlp":
+                    row.update(dict.fromkeys(FILTER_COLUMNS, NOT_APPLICABLE))
+                rows.append(row)
     return rows, clips
 
 
@@ -258,9 +266,10 @@ def results_table(rows: list[dict]):
     from rich.table import Table
     table = Table(title="wbc eval (errors: clip means; SR: Fall = recovery)")
     for _, header, _ in COLUMNS:
-        table.add_column(header, justify="left" if header in ("policy", "benchmark") else "right")
+        table.add_column(header, justify="left" if header in ("policy", "model", "benchmark") else "right")
     for r in rows:
         table.add_row(*["-" if isinstance(r.get(k), float) and not np.isfinite(r[k]) and k != "r_safe"
+                        else NOT_APPLICABLE if r.get(k) == NOT_APPLICABLE
                         else fmt.format(r.get(k)) for k, _, fmt in COLUMNS])
     return table
 
@@ -306,11 +315,11 @@ def policy_name(checkpoint: str | Path) -> str:
 
 
 def load_models(checkpoints: Sequence[str]) -> dict:
-    from wbc.train import TrainError, load_policy
+    from wbc.train import TrainError, load_model
     models = {}
     for c in checkpoints:
         try:
-            model = load_policy(c).model
+            model = load_model(c)
         except TrainError as error:
             raise EvalError(str(error)) from error
         name = policy_name(c)
@@ -347,9 +356,11 @@ def run(checkpoints: Sequence[str], data: str, split: str = "all", out: str = "e
                               quiet=quiet)
     written = write_results(rows, per_clip, out)
     if radii:
+        from wbc.mlp_policy import is_world_model
+        filtered = {k: m for k, m in models.items() if is_world_model(m)}   # the sweep is the filter's
         sweep_rows = []
         for r in radii:
-            sweep_rows += evaluate(models, records, ["standard", "implausible"], r, True, num_envs,
+            sweep_rows += evaluate(filtered, records, ["standard", "implausible"], r, True, num_envs,
                                    num_threads, quiet=quiet)[0]
         written += write_results(sweep_rows, {}, out, stem="sweep")[:2]
         written.append(sweep_plot(sweep_rows, Path(out) / "r_safe_sweep.png"))

@@ -6,6 +6,10 @@ attached to the detached KV prefix saved at rollout start, under a same-episode 
 sliding-window mask, so that before the first gradient step the recomputed log-probabilities
 equal those of the rollout. Minibatches are sets of envs, never slices of time.
 
+The plain MLP actor (`wbc.mlp_policy.MLPPolicy`, the "w/o BWM" ablation) trains with the same
+recipe: its actions come from the current observation alone, its cache has zero layers and the
+world-model terms are zero.
+
 Loss = surrogate + c_v * clipped value loss - c_e * entropy
        + 0.01 recon + 1.0 cycle + 0.02 state + 0.01 behaviour    (weights in PPOConfig)
 """
@@ -21,12 +25,17 @@ import torch.nn.functional as F
 from torch import nn
 
 from wbc.config import PPOConfig
+from wbc.mlp_policy import cache_config, is_world_model
 from wbc.model import BehaviorWorldModel, Critic, KVCache, gmm_log_prob
 from wbc.storage import RolloutStorage
 
 
 def gaussian_log_prob(x, mean, std) -> torch.Tensor:
     return (-0.5 * ((x - mean) / std) ** 2 - torch.log(std) - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def gaussian_entropy(std) -> torch.Tensor:
+    return (0.5 + 0.5 * math.log(2 * math.pi) + torch.log(std)).sum(-1)
 
 
 def gaussian_kl(mean_old, std_old, mean_new, std_new) -> torch.Tensor:
@@ -69,7 +78,8 @@ class PPO:
         self.optimizer = torch.optim.Adam([{"params": others}, {"params": std_params}], lr=self.learning_rate)
         self._set_learning_rates()
         self.storage = RolloutStorage(num_envs, cfg.num_steps, model.cfg)
-        self.cache = KVCache.empty(model.cfg, num_envs)
+        self.world_model = is_world_model(model)
+        self.cache = KVCache.empty(cache_config(model), num_envs)
         self.episode_start = torch.zeros(num_envs, dtype=torch.bool)
         self.groups: list[slice] | None = None
 
@@ -102,16 +112,19 @@ class PPO:
         prop_n, ref_n = m.normalize(prop, ref, update=True)
         ref_clean_n = m.normalize_ref(ref_clean)
         critic_n = self.critic.normalize(critic, update=True)
-        z = m.encode(ref_n)
         positions = cache.pos.clone()
-        out, cache = m.core_step(prop_n, prev_action, z, cache)
-        std = torch.exp(m.log_std).expand_as(out.action_mean)
-        noise = torch.randn(out.action_mean.shape, generator=self.generator)
-        actions = out.action_mean + std * noise
+        if self.world_model:
+            mean = m.core_step(prop_n, prev_action, m.encode(ref_n), cache)[0].action_mean
+        else:
+            mean = m.action_mean(prop_n, prev_action, ref_n)
+            cache.pos += 1
+        std = torch.exp(m.log_std).expand_as(mean)
+        noise = torch.randn(mean.shape, generator=self.generator)
+        actions = mean + std * noise
         self.storage.add(envs=envs, step=step,
                          prop=prop_n, ref=ref_n, ref_clean=ref_clean_n, prev_action=prev_action,
-                         critic=critic_n, actions=actions, action_mean=out.action_mean,
-                         action_std=std, log_probs=gaussian_log_prob(actions, out.action_mean, std),
+                         critic=critic_n, actions=actions, action_mean=mean,
+                         action_std=std, log_probs=gaussian_log_prob(actions, mean, std),
                          values=self.critic(critic_n), episode_start=self.episode_start[envs],
                          positions=positions)
         return actions.numpy()
@@ -157,6 +170,8 @@ class PPO:
         """Recompute a minibatch of whole segments: log-probs, entropy, values, world-model terms."""
         m, t = self.learner, self.storage.num_steps
         b = _to_device(b, self.device)
+        if not self.world_model:
+            return self._evaluate_mlp(b, t)
         z_all = m.encode(b["ref"])                                  # (n, T + 1, 64)
         z = z_all[:, :t]
         out = m.core_sequence(b["prop"][:, :t], b["prev_action"], z, b["prefix"],
@@ -170,7 +185,7 @@ class PPO:
                             out.gmm_log_sigma) / m.cfg.latent_dim
         return {
             "log_prob": gaussian_log_prob(b["actions"], out.action_mean, std),
-            "entropy": (0.5 + 0.5 * math.log(2 * math.pi) + torch.log(std)).sum(-1),
+            "entropy": gaussian_entropy(std),
             "mean": out.action_mean, "std": std,
             "value": self.learner_critic(b["critic"]),
             "recon": F.mse_loss(recon, b["ref_clean"]),
@@ -178,6 +193,16 @@ class PPO:
             "state": _masked_mean(state_err, alive),
             "behavior": _masked_mean(nll, alive),
         }
+
+    def _evaluate_mlp(self, b: dict, t: int) -> dict:
+        m = self.learner
+        mean = m.action_mean(b["prop"][:, :t], b["prev_action"], b["ref"][:, :t])
+        std = torch.exp(m.log_std).expand_as(mean)
+        zero = mean.new_zeros(())                   # no world-model terms
+        return {"log_prob": gaussian_log_prob(b["actions"], mean, std),
+                "entropy": gaussian_entropy(std),
+                "mean": mean, "std": std, "value": self.learner_critic(b["critic"]),
+                "recon": zero, "cycle": zero, "state": zero, "behavior": zero}
 
     def update(self) -> dict:
         """`num_epochs` passes of `num_minibatches` env-minibatches; returns mean statistics."""

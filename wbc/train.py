@@ -27,7 +27,8 @@ import numpy as np
 import torch
 
 from wbc.config import TrainConfig, preset
-from wbc.model import BehaviorWorldModel, Critic, KVCache, TrackingPolicy
+from wbc.mlp_policy import MLPPolicy, build_model, cache_config
+from wbc.model import Critic, KVCache, TrackingPolicy
 from wbc.ppo import PPO
 
 CHECKPOINT = "checkpoint.pt"
@@ -48,7 +49,7 @@ class Trainer:
         self.quiet, self.log = quiet, log
         torch.manual_seed(cfg.seed)
         np.random.seed(cfg.seed)
-        self.model = BehaviorWorldModel(cfg.model)
+        self.model = build_model(cfg.model_type, cfg.model)
         self.critic = Critic(cfg.model)
         self.device = resolve_device(getattr(cfg, "device", "cpu"), log)
         self.ppo = PPO(self.model, self.critic, env.num_envs, cfg.ppo,
@@ -248,7 +249,7 @@ class Trainer:
         else:
             # the env restarts its episodes (its state_dict holds sampler and RNG, not physics)
             self.obs = fresh
-            self.ppo.cache = KVCache.empty(self.cfg.model, self.env.num_envs)
+            self.ppo.cache = KVCache.empty(cache_config(self.model), self.env.num_envs)
             self.ppo.episode_start[:] = False
 
 
@@ -306,9 +307,10 @@ def resolve_device(device: str, log: Callable[[str], None] = print) -> str:
 
 
 def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int, env_cfg=None,
-             holdout: bool = False):
+             holdout: bool = False, no_terrain: bool = False):
     """The real TrackingEnv over a Parquet dataset, with user-readable errors; `holdout` leaves
-    out the clips `wbc eval` holds out (`wbc.splits`, default fraction and seed)."""
+    out the clips `wbc eval` holds out (`wbc.splits`, default fraction and seed); `no_terrain`
+    keeps only the clips without primitives."""
     path = Path(data)
     if not path.exists():
         raise TrainError(f"dataset not found: {path} (expected a .parquet file or a folder of part files "
@@ -316,15 +318,19 @@ def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int, env_c
     from wbc.data import MotionLibrary
     from wbc.env import TrackingEnv
     try:
-        if holdout:
+        if holdout or no_terrain:
             from wbc.splits import read_records, split_records
-            library = MotionLibrary(split_records(read_records(path))[0], source=str(path))
+            records = read_records(path)
+            records = split_records(records)[0] if holdout else records
+            records = [r for r in records if not r.primitives] if no_terrain else records
+            library = MotionLibrary(records, source=str(path))
         else:
             library = MotionLibrary.from_dataset(path)
     except ValueError as error:               # DatasetError, MotionLibraryError: wrong schema etc.
         raise TrainError(str(error)) from error
     if library.num_clips == 0:
-        raise TrainError(f"{path}: the dataset holds no clips")
+        what = " without primitives" if no_terrain else ""
+        raise TrainError(f"{path}: the dataset holds no clips{what} to train on")
     return TrackingEnv(library, num_envs, cfg=env_cfg, seed=seed, num_threads=num_threads)
 
 
@@ -334,13 +340,16 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
           env_factory: Callable | None = None, log: Callable[[str], None] = print,
           model_overrides: dict | None = None, ppo_overrides: dict | None = None,
           env_groups: int | None = None, env_overrides: dict | None = None,
-          device: str | None = None, holdout: bool = False) -> Trainer:
+          device: str | None = None, holdout: bool = False, model_type: str = "bwm",
+          no_terrain: bool = False) -> Trainer:
     """Train (or with `resume`, continue) a run in `out` up to `iterations` iterations in total.
 
     `model_overrides` / `ppo_overrides` / `env_overrides` replace fields of the preset's
     ModelConfig / PPOConfig / EnvConfig (new runs only; a resumed run keeps its own configuration);
     `env_groups` likewise sets `TrainConfig.env_groups` (split-batch collection); `holdout` trains
-    without the clips `wbc eval` holds out (`wbc.splits`). `device`
+    without the clips `wbc eval` holds out (`wbc.splits`). `model_type` ("bwm" or "mlp", the
+    "w/o BWM" ablation) and `no_terrain` (train only on clips without primitives) are recorded
+    in the TrainConfig (new runs only; a resumed run keeps its own). `device`
     ("cpu" or "cuda") is where the model update runs (collection stays on the CPU); a resumed run
     may change it.
     `env_factory(num_envs, seed, num_threads)` replaces the real env (tests use a fake one).
@@ -373,7 +382,9 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
         try:
             cfg = replace(cfg, model=replace(cfg.model, **(model_overrides or {})),
                           ppo=replace(cfg.ppo, **(ppo_overrides or {})),
-                          env=replace(cfg.env, **(env_overrides or {})), device=device or "cpu")
+                          env=replace(cfg.env, **(env_overrides or {})), device=device or "cpu",
+                          model_type=model_type, no_terrain=bool(no_terrain))
+            build_model(cfg.model_type, cfg.model)      # an unknown model type fails here
         except (TypeError, ValueError) as error:
             raise TrainError(f"bad configuration override: {error}") from error
         if env_groups is not None:
@@ -382,7 +393,8 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
             raise TrainError(f"{out} already holds a run; pass --resume to continue it or choose "
                              f"another --out")
     if env_factory is None:
-        env = make_env(data, cfg.num_envs, cfg.seed, num_threads, cfg.env, holdout=holdout)
+        env = make_env(data, cfg.num_envs, cfg.seed, num_threads, cfg.env, holdout=holdout,
+                       no_terrain=cfg.no_terrain)
     else:
         env = env_factory(cfg.num_envs, cfg.seed, num_threads)
     trainer = Trainer(env, cfg, out, quiet=quiet, log=log)
@@ -391,7 +403,9 @@ def train(data: str | Path | None, out: str | Path, preset_name: str = "paper",
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     if not quiet:
-        log(f"wbc train: {cfg.num_envs} envs, preset model {cfg.model.width}x{cfg.model.num_layers} "
+        shape = (f"MLP {'x'.join(map(str, cfg.model.mlp_hidden))}" if cfg.model_type == "mlp"
+                 else f"{cfg.model.width}x{cfg.model.num_layers}")
+        log(f"wbc train: {cfg.num_envs} envs, preset model {shape} "
             f"({trainer.model.policy_parameters() / 1e6:.2f}M policy parameters), "
             f"iterations {trainer.iteration} -> {cfg.iterations}, out {out}")
     trainer.run(cfg.iterations)
@@ -408,10 +422,9 @@ def _load(path: str | Path) -> dict:
         raise TrainError(f"{path}: not a readable checkpoint ({error})") from error
 
 
-def load_policy(checkpoint: str | Path, filter_commands: bool = True, radius: float = 3.0,
-                deterministic: bool = True) -> TrackingPolicy:
-    """A `TrackingPolicy` (model in eval mode, KV cache, command filter) from a checkpoint file
-    or a run directory."""
+def load_model(checkpoint: str | Path):
+    """The policy network of a checkpoint file or run directory (`BehaviorWorldModel` or
+    `MLPPolicy`, as its TrainConfig's `model_type` says), in eval mode."""
     path = Path(checkpoint)
     if path.is_dir():
         path = path / CHECKPOINT
@@ -419,7 +432,21 @@ def load_policy(checkpoint: str | Path, filter_commands: bool = True, radius: fl
         raise TrainError(f"checkpoint not found: {path}")
     d = _load(path)
     cfg = TrainConfig.from_dict(d["config"])
-    model = BehaviorWorldModel(cfg.model)
+    try:
+        model = build_model(cfg.model_type, cfg.model)
+    except ValueError as error:
+        raise TrainError(f"{path}: {error}") from error
     model.load_state_dict(d["model"])
+    return model.eval()
+
+
+def load_policy(checkpoint: str | Path, filter_commands: bool = True, radius: float = 3.0,
+                deterministic: bool = True) -> TrackingPolicy:
+    """A `TrackingPolicy` (model in eval mode, KV cache, command filter) from a behaviour world
+    model checkpoint file or run directory."""
+    model = load_model(checkpoint)
+    if isinstance(model, MLPPolicy):
+        raise TrainError(f"{checkpoint}: an MLP run (--model mlp) has no KV cache or command filter; "
+                         f"use wbc.train.load_model and wbc.deploy.DeployedPolicy.from_model")
     return TrackingPolicy(model, filter_commands=filter_commands, radius=radius,
                           deterministic=deterministic)
