@@ -322,15 +322,17 @@ def make_env(data: str | Path, num_envs: int, seed: int, num_threads: int, env_c
             from wbc.splits import read_records, split_records
             records = read_records(path)
             records = split_records(records)[0] if holdout else records
-            records = [r for r in records if not r.primitives] if no_terrain else records
+            if no_terrain:
+                records = [r for r in records if not r.primitives]
+                if not records:
+                    raise TrainError(f"{path}: --no-terrain: the dataset holds no clips without primitives")
             library = MotionLibrary(records, source=str(path))
         else:
             library = MotionLibrary.from_dataset(path)
     except ValueError as error:               # DatasetError, MotionLibraryError: wrong schema etc.
         raise TrainError(str(error)) from error
     if library.num_clips == 0:
-        what = " without primitives" if no_terrain else ""
-        raise TrainError(f"{path}: the dataset holds no clips{what} to train on")
+        raise TrainError(f"{path}: the dataset holds no clips")
     return TrackingEnv(library, num_envs, cfg=env_cfg, seed=seed, num_threads=num_threads)
 
 
