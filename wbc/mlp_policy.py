@@ -19,13 +19,13 @@ import torch
 from torch import nn
 
 from wbc.config import ModelConfig
-from wbc.model import RunningNorm, mlp
+from wbc.model import NormalizedInputs, RunningNorm, mlp
 
 #: `TrainConfig.model_type` values
 MODEL_TYPES = ("bwm", "mlp")
 
 
-class MLPPolicy(nn.Module):
+class MLPPolicy(NormalizedInputs, nn.Module):
     """MLP actor over [prop, previous action, reference window] (widths `ModelConfig.mlp_hidden`)."""
 
     def __init__(self, cfg: ModelConfig | None = None):
@@ -38,18 +38,6 @@ class MLPPolicy(nn.Module):
         # small initial actions, as the BWM's action head: the robot starts near the default pose
         nn.init.normal_(self.actor[-1].weight, std=0.01)
         nn.init.zeros_(self.actor[-1].bias)
-
-    def normalize(self, prop: torch.Tensor, ref: torch.Tensor, update: bool = False):
-        """Normalized (prop, ref); with `update` the running statistics absorb this batch first."""
-        if update and self.cfg.normalize_observations:
-            self.prop_norm.update(prop)
-            self.ref_norm.update(ref)
-        if not self.cfg.normalize_observations:
-            return prop, ref
-        return self.prop_norm(prop), self.ref_norm(ref)
-
-    def normalize_ref(self, ref: torch.Tensor) -> torch.Tensor:
-        return self.ref_norm(ref) if self.cfg.normalize_observations else ref
 
     def action_mean(self, prop_n, prev_action, ref_n) -> torch.Tensor:
         """(..., 29) from normalized prop (..., 67), a_{t-1} (..., 29), normalized ref (..., 440)."""

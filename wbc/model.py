@@ -260,7 +260,24 @@ class CoreOutput:
     gmm_log_sigma: torch.Tensor    # (..., K, 64)
 
 
-class BehaviorWorldModel(nn.Module):
+class NormalizedInputs:
+    """The policies' observation normalization (needs `cfg`, `prop_norm`, `ref_norm`); shared by
+    `BehaviorWorldModel` and the MLP ablation (`wbc.mlp_policy.MLPPolicy`)."""
+
+    def normalize(self, prop: torch.Tensor, ref: torch.Tensor, update: bool = False):
+        """Normalized (prop, ref); with `update` the running statistics absorb this batch first."""
+        if update and self.cfg.normalize_observations:
+            self.prop_norm.update(prop)
+            self.ref_norm.update(ref)
+        if not self.cfg.normalize_observations:
+            return prop, ref
+        return self.prop_norm(prop), self.ref_norm(ref)
+
+    def normalize_ref(self, ref: torch.Tensor) -> torch.Tensor:
+        return self.ref_norm(ref) if self.cfg.normalize_observations else ref
+
+
+class BehaviorWorldModel(NormalizedInputs, nn.Module):
     """Reference encoder + causal Transformer core + heads (+ training-only FSQ decoder branch)."""
 
     def __init__(self, cfg: ModelConfig | None = None):
@@ -282,19 +299,6 @@ class BehaviorWorldModel(nn.Module):
         self.log_std = nn.Parameter(torch.full((cfg.action_dim,), math.log(cfg.init_noise_std)))
         nn.init.normal_(self.action_head.weight, std=0.01)
         nn.init.zeros_(self.action_head.bias)
-
-    # -- inputs ----------------------------------------------------------------------------
-    def normalize(self, prop: torch.Tensor, ref: torch.Tensor, update: bool = False):
-        """Normalized (prop, ref); with `update` the running statistics absorb this batch first."""
-        if update and self.cfg.normalize_observations:
-            self.prop_norm.update(prop)
-            self.ref_norm.update(ref)
-        if not self.cfg.normalize_observations:
-            return prop, ref
-        return self.prop_norm(prop), self.ref_norm(ref)
-
-    def normalize_ref(self, ref: torch.Tensor) -> torch.Tensor:
-        return self.ref_norm(ref) if self.cfg.normalize_observations else ref
 
     def encode(self, ref: torch.Tensor) -> torch.Tensor:
         """Normalized reference window (..., 440) -> continuous behaviour command z (..., 64)."""
