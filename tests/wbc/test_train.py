@@ -151,17 +151,18 @@ def test_wbc_train_tiny_on_the_annotated_example_dataset(tmp_path):
 
 
 @needs_env
-@pytest.mark.parametrize("env_groups", [1, 2])
-def test_resume_is_exact_on_the_real_env(tmp_path, env_groups):
+@pytest.mark.parametrize("env_groups, model_type", [(1, "bwm"), (2, "bwm"), (2, "mlp")])
+def test_resume_is_exact_on_the_real_env(tmp_path, env_groups, model_type):
     """2 iterations + --resume to 4 equals 4 straight iterations bit for bit with TrackingEnv:
     the env saves and restores its episodes (MuJoCo state, buffers, timers, RNG, sampler);
-    also with split-batch collection (per-group KV caches merged at the end of each rollout)."""
+    also with split-batch collection (per-group KV caches merged at the end of each rollout),
+    and for the MLP ablation (`--model mlp`)."""
     data = _standing_dataset(tmp_path / "stand.parquet", seconds=2.0)
 
     def run(out, iterations, resume=False):
         return train(data, out, preset_name="tiny", num_envs=4, iterations=iterations, resume=resume,
                      seed=5, num_threads=1, save_every=1, quiet=True, log=lambda s: None,
-                     env_groups=None if resume else env_groups)
+                     env_groups=None if resume else env_groups, model_type=model_type)
     straight = run(tmp_path / "straight", 4)
     run(tmp_path / "split", 2)
     resumed = run(tmp_path / "split", 4, resume=True)
