@@ -248,8 +248,10 @@ def geom_kinematics(replay: Replay, params: ContactParams):
 
 def _at(pose: np.ndarray, local: np.ndarray, translate: bool) -> np.ndarray:
     """(T, n, 3) world vectors of local points (translate) or directions under a (T, 12) pose."""
-    rot = pose[:, 3:].reshape(-1, 3, 3).astype(np.float32)
-    out = np.matmul(rot, local.T.astype(np.float32)).transpose(0, 2, 1)
+    # one (3T, 3) @ (3, n) product instead of T stacked 3x3 ones: the same float32 dot products
+    T = pose.shape[0]
+    rot = pose[:, 3:].astype(np.float32).reshape(T * 3, 3)
+    out = (rot @ local.T.astype(np.float32)).reshape(T, 3, -1).transpose(0, 2, 1)
     return out + pose[:, None, :3].astype(np.float32) if translate else out
 
 
@@ -280,31 +282,38 @@ def carried_acceleration(smooth: np.ndarray, smooth_pose: np.ndarray, acc_pose: 
     return acc_pose[:, None, :3] + np.einsum("tij,tkj->tki", acc_pose[:, 3:].reshape(-1, 3, 3), local)
 
 
-def rest_points(replay: Replay, g: int, local: np.ndarray, first: int, last: int,
+def rest_points(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray,
                 min_cos: float, reach: float) -> np.ndarray:
-    """(n, 3) mean over frames first..last of where the proxy g, near each sample (local positions in
-    the geom frame, capsule axis along z), would rest on a horizontal support: the proxy's lowest
-    point when that lies within `reach` in plan of the sample's cross-section (a tilted hip capsule
-    rests on its low end, whichever of its samples stopped); otherwise below an end-cap or sphere
-    sample its sphere's lowest point, below a cylinder sample the cylinder's lower surface under
-    the axis point (r / cos(tilt) below it; tilts beyond acos(min_cos) count as that), as for a
-    long shin that rests on a platform near one end and slopes down past its edge."""
+    """(N, 3) where the proxy g, near a sample (local position (N, 3) in the geom frame, capsule axis
+    along z), would rest on a horizontal support at frame `frames` (N,), pair by pair: the proxy's
+    lowest point when that lies within `reach` in plan of the sample's cross-section (a tilted hip
+    capsule rests on its low end, whichever of its samples stopped); otherwise below an end-cap or
+    sphere sample its sphere's lowest point, below a cylinder sample the cylinder's lower surface
+    under the axis point (r / cos(tilt) below it; tilts beyond acos(min_cos) count as that), as for
+    a long shin that rests on a platform near one end and slopes down past its edge. Pairs, not a
+    frame range: one call serves all of a proxy's contact spans (their frames concatenated)."""
     half = 0.5 * float(np.linalg.norm(replay.seg_b[0, g] - replay.seg_a[0, g]))
     radius = float(replay.radius[g])
     s = np.clip(local[:, 2], -half, half)
     cap = np.abs(local[:, 2]) > half + 1e-9
-    pos = replay.geom_pos[first:last + 1, g]                     # (n_t, 3)
-    axis = replay.geom_rot[first:last + 1, g][:, :, 2]          # (n_t, 3)
-    centre = pos[:, None, :] + axis[:, None, :] * s[None, :, None]
-    drop = np.where(cap[None, :], radius,
-                    radius / np.maximum(np.sqrt(np.maximum(1.0 - axis[:, 2:3] ** 2, 0.0)), min_cos))
-    centre[..., 2] -= drop
-    low_end = pos - np.sign(axis[:, 2:3] + 1e-12) * half * axis        # (n_t, 3)
+    pos = replay.geom_pos[frames, g]                     # (N, 3)
+    axis = replay.geom_rot[frames, g][:, :, 2]          # (N, 3)
+    centre = pos + axis * s[:, None]
+    drop = np.where(cap, radius, radius / np.maximum(np.sqrt(np.maximum(1.0 - axis[:, 2] ** 2, 0.0)), min_cos))
+    centre[:, 2] -= drop
+    low_end = pos - np.sign(axis[:, 2:3] + 1e-12) * half * axis        # (N, 3)
     low_end[:, 2] -= radius
-    near = np.linalg.norm(centre[..., :2] - low_end[:, None, :2], axis=-1) <= reach
-    near &= low_end[:, None, 2] < centre[..., 2]
-    rest = np.where(near[..., None], np.broadcast_to(low_end[:, None, :], centre.shape), centre)
-    return rest.mean(axis=0)
+    plan = centre[:, :2] - low_end[:, :2]
+    near = (np.sqrt((plan * plan).sum(axis=-1)) <= reach) & (low_end[:, 2] < centre[:, 2])
+    return np.where(near[:, None], low_end, centre)
+
+
+def span_frames(first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) frame of every frame of the spans first..last (inclusive, (P,) each) back to back, and
+    (P + 1,) offsets of each span's frames in it."""
+    length = last - first + 1
+    offsets = np.concatenate([[0], np.cumsum(length)])
+    return np.repeat(first - offsets[:-1], length) + np.arange(offsets[-1]), offsets
 
 
 def foot_geoms(replay: Replay, link: str) -> list[int]:
@@ -446,16 +455,22 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
             # retargeted foot may stand pitched, even on its tip); impact spans of theirs within it
             # go (a rolling foot's, with tilted mean normals)
             level = float(np.median(soles[name][a:b + 1]))
-            rest = rest_points(replay, g, local, a, b, params.rest_min_cos, params.rest_reach)
+            K = len(local)
+            rest = rest_points(replay, g, np.repeat(np.arange(a, b + 1), K), np.tile(local, (b - a + 1, 1)),
+                               params.rest_min_cos, params.rest_reach).reshape(b - a + 1, K, 3).mean(axis=0)
             low = (rest[:, 2] <= level + params.sole_band) & (nrm[a:b + 1].mean(axis=0)[:, 2] < 0.5)
             sole = set(np.flatnonzero(low).tolist())
             spans = [(k, a2, b2) for k, a2, b2 in spans if not (k in sole and a2 <= b and b2 >= a)]
             stance_rows += [(k, a, b, rest[k]) for k in sorted(sole)]
-        for k, a, b in spans:
+        if spans:
+            ks, firsts, lasts = (np.array(c) for c in zip(*spans))
+            frames, offsets = span_frames(firsts, lasts)
+            column = np.repeat(ks, lasts - firsts + 1)
+            rests = rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach)
+        for i, (k, a, b) in enumerate(spans):
             n = nrm[a:b + 1, k].mean(axis=0, dtype=np.float64)
-            rest = rest_points(replay, g, local[k:k + 1], a, b, params.rest_min_cos,
-                               params.rest_reach)[0]
-            rows.append((smooth[a:b + 1, k].mean(axis=0, dtype=np.float64), n / max(np.linalg.norm(n), 1e-9),
+            rest = rests[offsets[i]:offsets[i + 1]].mean(axis=0)
+            rows.append((smooth[a:b + 1, k].mean(axis=0, dtype=np.float64), n / max(np.sqrt(n @ n), 1e-9),
                          replay.sample_link[index[k]], index[k], a, b, rest))
         # a stance bears weight: its support faces up and lies where the foot rests
         rows += [(r, np.array([0.0, 0.0, -1.0]), replay.sample_link[index[k]], index[k], a, b, r)
