@@ -9,8 +9,8 @@ Two tests, both against the robot's collision proxies at every replay frame:
   robot. A shin that pauses mid-stride and then swings forward through the space in front of it,
   or a foot held up in a kick and then lowered, had nothing to touch there.
 
-Culling: a KD-tree over the proxies' centres at all frames; exact capsule distances only for the
-pairs it returns.
+Culling: a KD-tree over the proxies' centres at all frames, searched against one over the points;
+exact capsule distances only for the pairs it returns.
 """
 
 from __future__ import annotations
@@ -78,12 +78,13 @@ class RobotVolume:
                    reach=float((half + replay.radius).max()))
 
     def pairs(self, points: np.ndarray, extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """(point index, capsule index) of every capsule whose bounding sphere holds the point."""
-        hits = self.tree.query_ball_point(points, r=self.reach + extra)
-        counts = np.fromiter((len(h) for h in hits), int, len(hits))
-        if counts.sum() == 0:
+        """(point index, capsule index) of every capsule whose bounding sphere holds the point, in
+        no particular order (its users reduce over pairs). A dual-tree search, one array out: no
+        Python list per point."""
+        if len(points) == 0:
             return np.zeros(0, int), np.zeros(0, int)
-        return np.repeat(np.arange(len(points)), counts), np.concatenate([h for h in hits if h]).astype(int)
+        found = cKDTree(points).sparse_distance_matrix(self.tree, self.reach + extra, output_type="ndarray")
+        return found["i"].astype(int), found["j"].astype(int)
 
     def signed_distance(self, point_index, capsule_index, points) -> np.ndarray:
         return capsule_signed_distance(points[point_index], self.seg_a[capsule_index],
