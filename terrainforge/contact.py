@@ -188,7 +188,8 @@ def contact_onsets(vel: np.ndarray, acc, nrm: np.ndarray, fps: float,
     a tuple of such measures with a tuple of thresholds `decel`: the impact must then show in
     every one of them."""
     v_n = np.einsum("tki,tki->tk", vel, nrm)
-    v_t = np.linalg.norm(vel - v_n[..., None] * nrm, axis=-1)
+    tangent = vel - v_n[..., None] * nrm
+    v_t = np.sqrt((tangent * tangent).sum(axis=-1))      # what linalg.norm computes, without its checks
     still = (np.abs(v_n) < params.still_normal_speed) & (v_t < params.still_tangent_speed)
     width = max(1, int(round(params.decel_window * fps)))
     measures = acc if isinstance(acc, tuple) else (acc,)
@@ -196,7 +197,7 @@ def contact_onsets(vel: np.ndarray, acc, nrm: np.ndarray, fps: float,
     start = still
     for a, limit in zip(measures, limits):
         a_n = np.einsum("tki,tki->tk", a, nrm)
-        aligned = -a_n >= params.decel_alignment * np.linalg.norm(a, axis=-1)
+        aligned = -a_n >= params.decel_alignment * np.sqrt((a * a).sum(axis=-1))
         # maximum over [t - width + 1, t]: a trailing window
         recent = maximum_filter1d(np.where(aligned, -a_n, 0.0), size=width, axis=0,
                                   origin=(width - 1) // 2, mode="nearest")
