@@ -466,13 +466,16 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
         if spans:
             ks, firsts, lasts = (np.array(c) for c in zip(*spans))
             frames, offsets = span_frames(firsts, lasts)
+            length = (lasts - firsts + 1)[:, None]
             column = np.repeat(ks, lasts - firsts + 1)
-            rests = rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach)
-        for i, (k, a, b) in enumerate(spans):
-            n = nrm[a:b + 1, k].mean(axis=0, dtype=np.float64)
-            rest = rests[offsets[i]:offsets[i + 1]].mean(axis=0)
-            rows.append((smooth[a:b + 1, k].mean(axis=0, dtype=np.float64), n / max(np.sqrt(n @ n), 1e-9),
-                         replay.sample_link[index[k]], index[k], a, b, rest))
+            # per-span means as segment sums in frame order, as mean(axis=0) adds them
+            mean = lambda x: np.add.reduceat(x, offsets[:-1], axis=0, dtype=np.float64) / length  # noqa: E731
+            rests = mean(rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach))
+            positions, normals = mean(smooth[frames, column]), mean(nrm[frames, column])
+            for i, (k, a, b) in enumerate(spans):
+                n = normals[i]
+                rows.append((positions[i], n / max(np.sqrt(n @ n), 1e-9),
+                             replay.sample_link[index[k]], index[k], a, b, rests[i]))
         # a stance bears weight: its support faces up and lies where the foot rests
         rows += [(r, np.array([0.0, 0.0, -1.0]), replay.sample_link[index[k]], index[k], a, b, r)
                  for k, a, b, r in stance_rows]
