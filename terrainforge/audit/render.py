@@ -389,8 +389,13 @@ def render_previews(jobs: list[tuple[int, object]], folder: str | Path, robot_pa
     except BrokenProcessPool as error:
         pool.shutdown(wait=False, cancel_futures=True)
         raise AuditError(f"a rendering process died ({error}); run again to render the remaining clips") from None
+    except NoGLError:
+        # every worker fails as fast without GL: wait for them, so that no worker is cut off while
+        # the pool's manager thread still talks to it (it would print a traceback at exit)
+        pool.shutdown(wait=True, cancel_futures=True)
+        raise
     except BaseException:
-        # Ctrl-C or no GL: stop now. A clip cut short has no preview.json, so a rerun renders it again.
+        # Ctrl-C: stop now. A clip cut short has no preview.json, so a rerun renders it again.
         for process in list((pool._processes or {}).values()):
             process.terminate()
         pool.shutdown(wait=False, cancel_futures=True)
