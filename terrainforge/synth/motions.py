@@ -293,6 +293,19 @@ def _seated_height(terrain: Terrain, xy, rpy, feet, yaw, posture, sink: float, z
 SEATED_LINKS = ("left_hip", "right_hip", "left_thigh", "right_thigh")   # what rests on a seat: its contact spans
 
 
+def sit_down(tl: Timeline, rng, x_seat: float, z_seat: float, lean: float) -> tuple[list, float, float]:
+    """Sit down from the standing start: hold, lean forward to a pelvis point halfway to the seat,
+    land the pelvis at (`x_seat`, `z_seat`). Returns (the via point, the half-way duration, the
+    time seated), which `rise_and_stand` retraces."""
+    stand_x = float(tl.keys[0].xy[0])
+    half = _jit(rng, 0.9)
+    tl.hold(_jit(rng, 1.0))
+    via = [(stand_x + x_seat) / 2 - 0.03, 0.0, z_seat + 0.16]
+    tl.pelvis_to(via, [0.0, lean, 0.0], half)
+    tl.pelvis_to([x_seat, 0.0, z_seat], [0.0, 0.0, 0.0], _jit(rng, 0.7), land=True)
+    return via, half, tl.t
+
+
 def rise_and_stand(tl: Timeline, rng, via, lean: float, stand_xy, stand_z: float, half: float, t_sit: float,
                    final_hold: float = 1.3) -> float:
     """Stand up from the seated pose: lean forward to the pelvis point `via`, rise to the standing

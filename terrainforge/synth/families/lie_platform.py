@@ -25,6 +25,7 @@ from terrainforge.synth.motions import (
     _ik,
     _jit,
     rise_and_stand,
+    sit_down,
 )
 from terrainforge.synth.plan import Timeline
 from terrainforge.synth.terrain import Box, Terrain
@@ -101,12 +102,7 @@ def _lie_platform_scene(p: LiePlatformParams, rng) -> Scene:
         raise SynthError("the feet do not reach the floor lying")
     tl = Timeline(terrain, left, right)
     stand_xy, stand_z = tl.keys[0].xy.copy(), tl.h
-    half = _jit(rng, 0.9)
-    tl.hold(_jit(rng, 1.0))
-    via = [(stand_xy[0] + x_seat) / 2 - 0.03, 0.0, z_seat + 0.16]
-    tl.pelvis_to(via, [0.0, sp.lean, 0.0], half)
-    tl.pelvis_to([x_seat, 0.0, z_seat], [0.0, 0.0, 0.0], _jit(rng, 0.7), land=True)
-    t_sit = tl.t
+    via, half, t_sit = sit_down(tl, rng, x_seat, z_seat, sp.lean)
     tl.hold(_jit(rng, p.seated))
     t_lean = tl.t
     tl.pelvis_to([x_lie, 0.0, z_lie], [0.0, pitch, 0.0], _jit(rng, 1.3))

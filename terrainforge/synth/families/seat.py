@@ -14,6 +14,7 @@ from terrainforge.synth.motions import (
     _arms_forward_posture,
     _jit,
     rise_and_stand,
+    sit_down,
 )
 from terrainforge.synth.plan import Timeline
 from terrainforge.synth.terrain import Box, Terrain
@@ -75,12 +76,7 @@ def _seat_backrest_scene(p: SeatParams, rng) -> Scene:
     tl = Timeline(deep, left, right)
     stand_xy = tl.keys[0].xy.copy()
     stand_z = tl.h
-    half = _jit(rng, 0.9)
-    tl.hold(_jit(rng, 1.0))
-    via = [(stand_xy[0] + x_seat) / 2 - 0.03, 0.0, z_seat + 0.16]
-    tl.pelvis_to(via, [0.0, sp.lean, 0.0], half)
-    tl.pelvis_to([x_seat, 0.0, z_seat], [0.0, 0.0, 0.0], _jit(rng, 0.7), land=True)
-    t_sit = tl.t
+    via, half, t_sit = sit_down(tl, rng, x_seat, z_seat, sp.lean)
     tl.hold(_jit(rng, 0.6))
     t_lean = tl.t
     tl.pelvis_to([x_rec, 0.0, z_rec], rec_rpy, _jit(rng, 0.9))
