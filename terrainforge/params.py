@@ -18,6 +18,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from terrainforge import paramspec
 from terrainforge.categorize import CategorizeParams
 from terrainforge.cluster import ClusterParams
 from terrainforge.contact import ContactParams
@@ -38,9 +39,15 @@ MAX_POLYORDER = 5      # a Savitzky-Golay fit of higher order follows the noise 
 
 
 def check_ranges(stage: str, values, source: str = "parameters") -> None:
-    """Range checks on a stage's numeric parameters (see MAY_BE_ZERO, AT_MOST_ONE); ParamsError
-    naming the first bad one."""
+    """Range checks on a stage's parameters; ParamsError naming the first bad one. Fields declared
+    with `paramspec.param` are checked against their declared range; the others by the naming
+    rules above (MAY_BE_ZERO, AT_MOST_ONE)."""
+    declared = paramspec.problems(stage, values)
+    if declared:
+        raise ParamsError(f"{source}: {declared[0]}")
     for f in dataclasses.fields(values):
+        if paramspec.spec_of(f) is not None:
+            continue
         v = getattr(values, f.name)
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
