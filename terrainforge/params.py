@@ -25,9 +25,11 @@ from terrainforge.contact import ContactParams
 from terrainforge.expand import ExpandParams
 from terrainforge.fit import FitParams
 from terrainforge.floor import FloorParams
+from terrainforge.hands import HandsParams
 from terrainforge.objects import ObjectParams
 from terrainforge.penetration import PenetrationParams
 from terrainforge.replay import ReplayParams
+from terrainforge.seated import SeatedParams
 from terrainforge.settle import SettleParams
 
 
@@ -72,6 +74,8 @@ class PipelineParams:
     contact: ContactParams = field(default_factory=ContactParams)
     objects: ObjectParams = field(default_factory=ObjectParams)
     floor: FloorParams = field(default_factory=FloorParams)
+    seated: SeatedParams = field(default_factory=SeatedParams)
+    hands: HandsParams = field(default_factory=HandsParams)
     penetration: PenetrationParams = field(default_factory=PenetrationParams)
     cluster: ClusterParams = field(default_factory=ClusterParams)
     fit: FitParams = field(default_factory=FitParams)

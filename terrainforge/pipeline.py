@@ -19,11 +19,13 @@ from terrainforge.expand import expand_boxes
 from terrainforge.fit import BoxFit, fit_boxes, merge_overlapping, travel_path
 from terrainforge.floor import estimate_floor, split_floor
 from terrainforge.geometry import matrix_to_quat
+from terrainforge.hands import bears_weight, drop_hanging, hands_at_tops, volume_without
 from terrainforge.motion import Motion
 from terrainforge.objects import drop_object_contacts
 from terrainforge.params import PipelineParams
 from terrainforge.penetration import RobotVolume, filter_penetrating
 from terrainforge.replay import Replay, replay
+from terrainforge.seated import seated_supports
 from terrainforge.settle import settle_boxes
 from terrainforge.validate import Validation, validate_clip
 
@@ -60,26 +62,42 @@ def to_primitive(fit: BoxFit, category: str, supports: Contacts) -> Primitive:
                      last_frame=int(supports.last_frame[m].max()), num_points=int(len(m)), links=links)
 
 
+def grow_and_settle(fits: list[BoxFit], volume: RobotVolume, supports: Contacts, floor_z: float,
+                    travel, params: PipelineParams) -> list[BoxFit]:
+    """Expand, merge, regrow the merged and settle boxes against one robot volume."""
+    if not fits:
+        return []
+    fits = expand_boxes(fits, volume, supports, floor_z, params.expand)
+    fits, merged = merge_overlapping(fits, supports, floor_z, params.fit, travel=travel)
+    if any(merged):
+        regrown = expand_boxes([f for f, m in zip(fits, merged) if m], volume, supports, floor_z,
+                               params.expand)
+        fits = [f for f, m in zip(fits, merged) if not m] + regrown
+    return settle_boxes(fits, volume, supports, params.settle)
+
+
 def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
                     object_pose: np.ndarray | None = None) -> Annotation:
     contacts, on_object = drop_object_contacts(detect_contacts(rep, params.contact), rep, object_pose,
                                                params.objects)
     floor_z = estimate_floor(contacts, rep, params.floor)
     _, candidates = split_floor(contacts, floor_z, params.floor)
+    candidates, _ = seated_supports(candidates, rep, floor_z, params.floor.band, params.seated)
+    candidates = drop_hanging(candidates, rep, params.hands)
     candidates = plausible_supports(candidates, params.contact)
     supports = filter_penetrating(candidates, rep, floor_z, params.penetration)
     labels = cluster_contacts(supports, params.cluster)
     travel = travel_path(rep.root_pos[:, :2], rep.fps, params.fit)
     fits = fit_boxes(supports, labels, floor_z, params.fit, travel)
     if fits:
-        volume = RobotVolume.from_replay(rep, supports.link_names)
-        fits = expand_boxes(fits, volume, supports, floor_z, params.expand)
-        fits, merged = merge_overlapping(fits, supports, floor_z, params.fit, travel=travel)
-        if any(merged):
-            regrown = expand_boxes([f for f, m in zip(fits, merged) if m], volume, supports, floor_z,
-                                   params.expand)
-            fits = [f for f, m in zip(fits, merged) if not m] + regrown
-        fits = settle_boxes(fits, volume, supports, params.settle)
+        whole = RobotVolume.from_replay(rep, supports.link_names)
+        # hands resting on a top the body is on are no obstacle to it; a box only hands touched
+        # meets the whole robot (terrainforge.hands)
+        body = volume_without(whole, hands_at_tops(rep, supports, params.hands))
+        fits = grow_and_settle([f for f in fits if bears_weight(f.members, supports, params.hands)],
+                               body, supports, floor_z, travel, params) + \
+            grow_and_settle([f for f in fits if not bears_weight(f.members, supports, params.hands)],
+                            whole, supports, floor_z, travel, params)
     cats, clip_category = categorize(fits, supports, floor_z, params.categorize)
     primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))
     return Annotation(floor_z=floor_z, primitives=primitives, category=clip_category,
