@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.ndimage import maximum_filter1d
-from scipy.signal import savgol_filter
+from scipy.signal import savgol_coeffs, savgol_filter
 
 from terrainforge.geometry import point_segment_distance
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, in_group
@@ -203,6 +203,32 @@ def contact_onsets(vel: np.ndarray, acc, nrm: np.ndarray, fps: float,
                                   origin=(width - 1) // 2, mode="nearest")
         start = start & (recent > limit)
     return start, v_t
+
+
+def beyond_jitter(raw: np.ndarray, smooth: np.ndarray, rel_vel: np.ndarray, nrm: np.ndarray,
+                  fps: float, params: ContactParams) -> np.ndarray:
+    """(T, K) bool: within the trailing `decel_window` the sample's normal velocity relative to its
+    carrier (rel_vel (T, K, 3), outward normals nrm) fell by more than the clip's own jitter can
+    make it fall. A carried link held still (an arm holding a box, a pose) only jitters, and its
+    filtered velocity then swings by noise alone; a hand that stops on something stops from a real
+    approach. The bound: the noise level along the normal, from the sample's residual
+    `raw - smooth` (T, K, 3) around its smoothed track (corrected for the share of white noise the
+    smoother keeps), times the filter's velocity gain (the norm of its derivative coefficients),
+    times sqrt(2) for a difference of two such velocities, times sqrt(2 ln N), the expected largest
+    of the N = T x window x K differences the test reads over the clip (any one of the proxy's K
+    samples starts a contact)."""
+    T = raw.shape[0]
+    window = odd_window(params.smoothing_window, fps, params.polyorder, T)
+    order = min(params.polyorder, window - 1)
+    keep = savgol_coeffs(window, order)[window // 2]       # share of white noise the smoother keeps
+    gain = float(np.linalg.norm(savgol_coeffs(window, order, deriv=1, delta=1.0 / fps)))
+    residual = np.einsum("tki,tki->tk", (raw - smooth).astype(np.float64), nrm)
+    sigma = np.sqrt((residual ** 2).mean(axis=0) / max(1.0 - keep, 1e-6))                  # (K,)
+    width = max(1, int(round(params.decel_window * fps)))
+    bound = np.sqrt(2.0) * sigma * gain * np.sqrt(2.0 * np.log(max(T * width * raw.shape[1], 2)))
+    v_n = np.einsum("tki,tki->tk", rel_vel, nrm)
+    before = maximum_filter1d(v_n, size=width, axis=0, origin=(width - 1) // 2, mode="nearest")
+    return (before - v_n) > bound[None, :]
 
 
 def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
@@ -413,7 +439,7 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
     min_frames = int(np.ceil(params.min_duration * fps))
     carried_frames = int(np.ceil(params.carried_min_duration * fps))
     seat_frames = int(np.ceil(params.seat_min_duration * fps))
-    _, _, root_acc = kinematics(replay.root_pos[:, None, :], fps, params)
+    _, root_vel, root_acc = kinematics(replay.root_pos[:, None, :], fps, params)
     carried_link = np.array([any(n.endswith(k) for k in params.carried_links) for n in replay.link_names], bool)
     seat_link = np.array([any(n.endswith(k) for k in params.seat_links) for n in replay.link_names], bool)
     carrier_of = carrier_geoms(replay, params)
@@ -442,6 +468,11 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
                                                             acc_pose[:, carrier]).astype(np.float32))
                 decel = (params.carried_decel, params.carrier_decel)
         start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
+        if carried:
+            carrier = carrier_of.get(link, -1)
+            carrier_vel = root_vel.astype(np.float32) if carrier < 0 or carrier == g else \
+                carried_acceleration(smooth, smooth_pose[:, carrier], vel_pose[:, carrier]).astype(np.float32)
+            start_ok &= beyond_jitter(_at(raw_pose[:, g], local, True), smooth, vel - carrier_vel, nrm, fps, params)
         start_ok &= ~inside_ankle(replay, g, local, replay.link_names[link], params)[None, :]
         first = _at(raw_pose[:1, g], local, True)[0]
         supporting = first[:, 2] < lowest + params.initial_band
