@@ -145,3 +145,27 @@ def start_on_tread(low: float = 0.15, high: float = 0.35, stand: float = 0.3) ->
     motion = hop_onto(high - low, stand=stand)
     motion.qpos[:, 2] += low
     return motion
+
+
+def held_arms(jitter: float = 0.003, duration: float = 5.0, seed: int = 0) -> Motion:
+    """Stand still with both arms held forward (shoulders -0.6 rad, elbows 0.8 rad), every arm joint
+    jittering by `jitter` rad (white, per frame) as mocap tracking does: nothing is touched."""
+    T = int(duration * FPS)
+    xyz = np.zeros((T, 3))
+    xyz[:, 2] = STAND_HEIGHT
+    qpos = rigid_motion(xyz).qpos
+    for j in SHOULDER_PITCH:
+        qpos[:, j] = -0.6
+    for j in ELBOW:
+        qpos[:, j] = 0.8
+    qpos[:, 22:36] += np.random.default_rng(seed).normal(0.0, jitter, (T, 14))   # both arms' joints
+    return Motion(qpos=qpos, fps=FPS, source="constructed")
+
+
+def slide_while_seated(slide: float = 0.08, seated: float = 1.5) -> Motion:
+    """`sit_at_end` with the whole body sliding `slide` m along x over its seated part (a pelvis
+    shifting across its seat)."""
+    motion = sit_at_end(seated=seated)
+    n = int(seated * FPS)
+    motion.qpos[-n:, 0] += slide * np.linspace(0.0, 1.0, n)
+    return motion
