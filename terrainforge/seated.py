@@ -6,7 +6,9 @@ the contact stage may see no seat at all. Posture says it instead: a body is **s
 - its pelvis holds its height (vertical speed under `pelvis_speed`; it may slide across the seat
   at up to `slide_speed`, shifting its weight),
 - a thigh lies level (within asin(`thigh_level`) of the horizontal: sitting puts the thigh along
-  the seat; the other leg may be drawn up), and
+  the seat; the other leg may be drawn up),
+- the trunk is up (torso axis within acos(`trunk_cos`) of vertical: a lying body rests along its
+  back, and the contact stage finds that by its impacts), and
 - the body's centre (the proxies' volume centroid, a uniform-density stand-in for the centre of
   mass) lies more than `hull_margin` outside the support hull of the feet in plan: a still body
   whose centre is not over its feet is held up by something else (a deep squat, lifting a box
@@ -79,6 +81,10 @@ class SeatedParams:
                              "pelvis moves slowly)", unit="s", gt=0, le=1)
     seated_share: float = param(0.5, "least share of a foot contact's span spent seated for it to "
                                 "carry no weight", gt=0, le=1)
+    trunk_cos: float = param(0.5, "least z of the torso's axis of a seated body (60 degrees from "
+                             "vertical: a reclined seat back tilts the trunk 30-45 degrees; a lying "
+                             "body rests along its back, whose own contacts the contact stage makes)",
+                             gt=0, le=1)
     upright_cos: float = param(0.9, "least z of the torso's axis for it to stand upright (25 "
                                "degrees)", gt=0, le=1)
     feet: tuple = param(FEET, "links whose proxies make the support hull and whose contacts a "
@@ -151,13 +157,22 @@ def seated_runs(replay: Replay, params: SeatedParams = SeatedParams()) -> list[t
     level = np.abs(replay.geom_rot[:, thighs, 2, 2]).min(axis=1) < params.thigh_level if thighs \
         else np.zeros(T, bool)
     off_feet = feet_hull_excess(replay, params) > params.hull_margin
-    seated = close_short_gaps(still & level & off_feet, int(round(params.gap * fps)))
+    seated = close_short_gaps(still & level & off_feet & trunk_up(replay, params.trunk_cos, params),
+                              int(round(params.gap * fps)))
     out = []
     for a, b in runs(seated):
         edge = a == 0 or b == T - 1
         if b - a + 1 >= int(np.ceil((params.edge_min_duration if edge else params.min_duration) * fps)):
             out.append((int(a), int(b)))
     return out
+
+
+def trunk_up(replay: Replay, cos: float, params: SeatedParams) -> np.ndarray:
+    """(T,) bool: the torso's axis is within acos(cos) of vertical (either end up)."""
+    axes = [g for g, link in enumerate(replay.geom_link) if in_group(link, params.torso)]
+    if not axes:
+        return np.ones(replay.num_frames, bool)
+    return np.abs(replay.geom_rot[:, axes[0], 2, 2]) >= cos
 
 
 def in_runs(spans: list[tuple[int, int]], num_frames: int) -> np.ndarray:
@@ -247,9 +262,8 @@ def weightless(contacts: Contacts, replay: Replay, spans: list[tuple[int, int]],
     torso = np.array([in_group(n, params.torso) for n in names], bool)
     out = feet & (span_share(contacts, in_runs(spans, T)) >= params.seated_share)
     if torso.any():
-        axes = [g for g, link in enumerate(replay.geom_link) if in_group(link, params.torso)]
-        upright = np.abs(replay.geom_rot[:, axes[0], 2, 2]) >= params.upright_cos   # either end up
-        balanced = upright & (feet_hull_excess(replay, params) <= params.hull_margin)
+        balanced = trunk_up(replay, params.upright_cos, params) & \
+            (feet_hull_excess(replay, params) <= params.hull_margin)
         out |= torso & (span_share(contacts, balanced) > 0.5)
     return out
 

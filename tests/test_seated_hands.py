@@ -10,6 +10,7 @@ import pytest
 from constructed import (ELBOW, FPS, STAND_HEIGHT, carry_box, held_arms, hop_onto, rigid_motion, sit_at_end,
                          slide_while_seated)
 from terrainforge.contact import Contacts, ContactParams, detect_contacts
+from terrainforge.motion import Motion
 from terrainforge.hands import (HandsParams, arm_hangs, bears_weight, hands_at_tops, hanging_contacts,
                                 volume_without)
 from terrainforge.params import PipelineParams
@@ -183,3 +184,14 @@ def test_an_arm_held_still_with_joint_jitter_makes_no_contacts(g1_model):
 def test_a_real_stop_of_a_carried_hand_still_makes_contacts(g1_model):
     # the arms rise onto the box's sides and stop sharply: that stop is no jitter
     assert arm_contacts(detect_contacts(replay(carry_box(), g1_model))) > 20
+
+
+def test_a_lying_body_is_not_seated(g1_model):
+    T = int(3 * FPS)
+    qpos = np.zeros((T, 36))
+    qpos[:, 2] = 0.5
+    qpos[:, 3], qpos[:, 5] = np.cos(np.radians(40)), np.sin(np.radians(40))   # pitched 80 deg: lying back
+    rep = replay(Motion(qpos=qpos, fps=FPS, source="constructed"), g1_model)
+    assert seated_runs(rep) == []
+    # still, thighs level and the centre off the feet: only the trunk rule tells it from a seat
+    assert seated_runs(rep, SeatedParams(trunk_cos=0.1)) == [(0, T - 1)]
