@@ -19,16 +19,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from terrainforge import paramspec
-from terrainforge.categorize import CategorizeParams
-from terrainforge.cluster import ClusterParams
-from terrainforge.contact import ContactParams
-from terrainforge.expand import ExpandParams
-from terrainforge.fit import FitParams
-from terrainforge.floor import FloorParams
-from terrainforge.objects import ObjectParams
-from terrainforge.penetration import PenetrationParams
-from terrainforge.replay import ReplayParams
-from terrainforge.settle import SettleParams
+from terrainforge.stages.categorize import CategorizeParams
+from terrainforge.stages.cluster import ClusterParams
+from terrainforge.stages.contact import ContactParams
+from terrainforge.stages.expand import ExpandParams
+from terrainforge.stages.fit import FitParams
+from terrainforge.stages.floor import FloorParams
+from terrainforge.stages.objects import ObjectParams
+from terrainforge.stages.penetration import PenetrationParams
+from terrainforge.stages.replay import ReplayParams
+from terrainforge.stages.settle import SettleParams
 
 
 # Parameters that may be zero (everything else numeric is a length, time, speed, count or

@@ -11,21 +11,22 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from terrainforge.categorize import categorize
-from terrainforge.cluster import cluster_contacts
-from terrainforge.contact import Contacts, detect_contacts, plausible_supports
 from terrainforge.dataset import ClipRecord, Primitive
-from terrainforge.expand import expand_boxes
-from terrainforge.fit import BoxFit, fit_boxes, merge_overlapping, travel_path
-from terrainforge.floor import estimate_floor, split_floor
 from terrainforge.geometry import matrix_to_quat
 from terrainforge.motion import Motion
-from terrainforge.objects import drop_object_contacts
 from terrainforge.params import PipelineParams
-from terrainforge.penetration import RobotVolume, filter_penetrating
-from terrainforge.replay import Replay, replay
-from terrainforge.settle import settle_boxes
-from terrainforge.validate import Validation, validate_clip
+from terrainforge.stages.categorize import categorize
+from terrainforge.stages.cluster import cluster_contacts
+from terrainforge.stages.contact import detect_contacts, plausible_supports
+from terrainforge.stages.evidence import BoxFit, Contacts, Replay, RobotVolume
+from terrainforge.stages.expand import expand_boxes
+from terrainforge.stages.fit import fit_boxes, merge_overlapping, travel_path
+from terrainforge.stages.floor import estimate_floor, split_floor
+from terrainforge.stages.objects import drop_object_contacts
+from terrainforge.stages.penetration import filter_penetrating
+from terrainforge.stages.replay import replay
+from terrainforge.stages.settle import settle_boxes
+from terrainforge.stages.validate import Validation, validate_clip
 
 
 @dataclass(frozen=True)
@@ -39,8 +40,8 @@ class Annotation:
     supports: Contacts          # terrain contacts that survived the filters
     labels: np.ndarray          # cluster label per support contact
     fits: tuple[BoxFit, ...]    # the boxes, aligned with `primitives`
-    validation: Validation = Validation()   # physical checks of the result (terrainforge.validate)
-    object_contacts: Contacts | None = None  # contacts on the clip's moving object (terrainforge.objects)
+    validation: Validation = Validation()   # physical checks of the result (terrainforge.stages.validate)
+    object_contacts: Contacts | None = None  # contacts on the clip's moving object (terrainforge.stages.objects)
 
     @property
     def contact_frames(self) -> int:

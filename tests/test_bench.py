@@ -18,10 +18,10 @@ from terrainforge.bench.metrics import (compare, flat_clip_scores, free_space_pr
                                         iou3d, metric_grid)
 from terrainforge.bench.raster import BoxSpec, BoxSurface, Grid, column_interval
 from terrainforge.bench.run import WorstRasters, worst_cases
-from terrainforge.contact import Contacts
 from terrainforge.dataset import ClipRecord, Primitive, records_from_table, records_to_table
-from terrainforge.replay import replay
-from terrainforge.validate import validate_clip
+from terrainforge.stages.evidence import Contacts
+from terrainforge.stages.replay import replay
+from terrainforge.stages.validate import validate_clip
 
 DZ = 0.01
 

@@ -1,4 +1,4 @@
-"""Contacts on a clip's moving object are not terrain (terrainforge.objects)."""
+"""Contacts on a clip's moving object are not terrain (terrainforge.stages.objects)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from constructed import FPS, STAND_HEIGHT, rigid_motion
-from terrainforge.contact import Contacts
 from terrainforge.geometry import quat_to_matrix
-from terrainforge.objects import ObjectParams, object_reach, on_object, to_object_frame
 from terrainforge.params import ParamsError, PipelineParams
-from terrainforge.replay import replay
+from terrainforge.stages.evidence import Contacts
+from terrainforge.stages.objects import ObjectParams, object_reach, on_object, to_object_frame
+from terrainforge.stages.replay import replay
 
 OMNI = (Path(__file__).resolve().parent.parent / ".." / "shared" / "data" / "terrain_real" / "omniretarget").resolve()
 

@@ -6,11 +6,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from terrainforge.contact import Contacts
-from terrainforge.fit import BoxFit
-from terrainforge.penetration import RobotVolume
-from terrainforge.settle import SettleParams, cheapest_moves, settle_box
-from terrainforge.validate import penetration_per_frame
+from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume
+from terrainforge.stages.settle import SettleParams, cheapest_moves, settle_box
+from terrainforge.stages.validate import penetration_per_frame
 
 DEPTH = SettleParams().max_depth
 

@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 
 from constructed import STAND_HEIGHT, hop_onto, slow_hover
-from terrainforge.cluster import ClusterParams, cluster_contacts
-from terrainforge.contact import Contacts, detect_contacts
-from terrainforge.expand import ExpandParams, expand_box
-from terrainforge.fit import FitParams, fit_boxes
-from terrainforge.floor import estimate_floor
 from terrainforge.geometry import polygon_iou, rectangle_polygon
-from terrainforge.penetration import PenetrationParams, RobotVolume, filter_penetrating
-from terrainforge.replay import replay
+from terrainforge.stages.cluster import ClusterParams, cluster_contacts
+from terrainforge.stages.contact import detect_contacts
+from terrainforge.stages.evidence import Contacts, RobotVolume
+from terrainforge.stages.expand import ExpandParams, expand_box
+from terrainforge.stages.fit import FitParams, fit_boxes
+from terrainforge.stages.floor import estimate_floor
+from terrainforge.stages.penetration import PenetrationParams, filter_penetrating
+from terrainforge.stages.replay import replay
 
 
 def cloud(points, normals=None, link="left_foot", first=0, last=10) -> Contacts:
@@ -156,7 +157,7 @@ def test_a_table_the_robot_passes_beneath_keeps_its_free_space(g1_model):
 
 def test_smooth_landing_and_drifting_stance_on_a_tread_is_found(g1_model):
     from constructed import glide_onto_tread
-    from terrainforge.contact import ContactParams
+    from terrainforge.stages.contact import ContactParams
     from terrainforge.params import PipelineParams
     from terrainforge.pipeline import annotate_replay
     rep = replay(glide_onto_tread(0.12, stance=0.3, drift=0.02), g1_model)

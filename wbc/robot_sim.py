@@ -20,7 +20,7 @@ import mujoco
 import numpy as np
 
 from terrainforge.motion import G1_JOINT_NAMES
-from terrainforge.replay import CONTACT_LINKS
+from terrainforge.stages.replay import CONTACT_LINKS
 from terrainforge.robot import resolve_robot_path
 from wbc.layout import NUM_JOINTS, TRACKED_BODIES
 

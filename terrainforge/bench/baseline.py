@@ -26,9 +26,8 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from terrainforge.bench.raster import BoxSpec, Grid
-from terrainforge.contact import Contacts
-from terrainforge.floor import FloorParams, split_floor
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Contacts, Replay
+from terrainforge.stages.floor import FloorParams, split_floor
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from terrainforge.bench.raster import BoxSurface, Grid
 from terrainforge.motion import Motion
 from terrainforge.params import PipelineParams
 from terrainforge.pipeline import annotate_replay
-from terrainforge.replay import replay
+from terrainforge.stages.replay import replay
 
 METHODS = ("ours", "baseline", "baseline_sup")
 REACH = 1.5      # metric grids stay within this of the pelvis path (m)

@@ -22,7 +22,7 @@ import numpy as np
 from scipy.ndimage import label
 
 from terrainforge.bench.raster import BoxSurface, Grid, Surface
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Replay
 
 CELL = 0.01
 DZ = 0.01

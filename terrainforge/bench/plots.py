@@ -105,7 +105,7 @@ def plot_real_clip(clip, annotation, rep, path: Path) -> None:
     the truth's outlines drawn over ours), and each sole's height over time against both."""
     from matplotlib.patches import Polygon as Patch
     from terrainforge.bench.real import _footprint, our_boxes
-    from terrainforge.contact import foot_geoms, sole_height
+    from terrainforge.stages.contact import foot_geoms, sole_height
     from terrainforge.links import FEET, in_group
     supports = clip.truth.get("supports", [])
     truth = [(_footprint(s["center"], s["half_size"], s["quat"]), s["top"]) for s in supports]

@@ -215,7 +215,7 @@ def mesh_scores(primitives, scene, truth_floor: float) -> dict:
 
 def ground_was_stood_on(rep, floor_z: float) -> bool:
     """Whether a sole stayed within 2 cm of the true floor for GROUND_STANCE seconds in all."""
-    from terrainforge.contact import foot_geoms, sole_height
+    from terrainforge.stages.contact import foot_geoms, sole_height
     from terrainforge.links import FEET, in_group
     feet = [n for n in rep.link_names if in_group(n, FEET)]
     low = np.min([sole_height(rep, foot_geoms(rep, f)) for f in feet], axis=0)
@@ -226,7 +226,7 @@ def evaluate_real(clip: RealClip, model, params, picture: Path | None = None) ->
     """Annotate one real clip and score it; {"unreadable": reason} when the loader refuses it."""
     from terrainforge.loaders import load_motion
     from terrainforge.pipeline import annotate_replay
-    from terrainforge.replay import replay
+    from terrainforge.stages.replay import replay
     row = {"set": clip.set_name, "clip": clip.name, "what": clip.truth.get("what", "")}
     if clip.motion is None:
         return {**row, "unreadable": "no motion file"}

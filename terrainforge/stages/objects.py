@@ -30,9 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainforge.contact import Contacts
 from terrainforge.geometry import quat_to_matrix
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Contacts, Replay
 
 
 @dataclass(frozen=True)

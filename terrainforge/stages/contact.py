@@ -21,7 +21,7 @@ from scipy.signal import savgol_filter
 
 from terrainforge.geometry import point_segment_distance
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, in_group
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Contacts, Replay, empty_contacts
 
 
 @dataclass(frozen=True)
@@ -127,40 +127,6 @@ class ContactParams:
     min_step: float = 0.05
     sole_band: float = 0.02
     ankle_reach: float = 0.15
-
-
-@dataclass(frozen=True)
-class Contacts:
-    """The contact point cloud: one row per contact."""
-
-    position: np.ndarray     # (P, 3) mean world position over the span
-    normal: np.ndarray       # (P, 3) mean outward normal of the robot surface (support normal is -normal)
-    link: np.ndarray         # (P,) index into link_names
-    sample: np.ndarray       # (P,) surface sample index
-    first_frame: np.ndarray  # (P,)
-    last_frame: np.ndarray   # (P,) inclusive
-    link_names: tuple[str, ...]
-    # (P, 3) mean over the span of the point where the sample's proxy would rest on a horizontal
-    # support: the proxy's lower surface under the sample's cross-section (None: the positions)
-    rest_position: np.ndarray | None = None
-
-    def __len__(self) -> int:
-        return int(self.position.shape[0])
-
-    @property
-    def rest(self) -> np.ndarray:
-        """Where each contact's proxy rests on a horizontal support (the positions when unknown)."""
-        return self.position if self.rest_position is None else self.rest_position
-
-    def subset(self, mask: np.ndarray) -> "Contacts":
-        rest = None if self.rest_position is None else self.rest_position[mask]
-        return Contacts(self.position[mask], self.normal[mask], self.link[mask], self.sample[mask],
-                        self.first_frame[mask], self.last_frame[mask], self.link_names, rest)
-
-
-def empty_contacts(link_names: tuple[str, ...]) -> Contacts:
-    z3, z = np.zeros((0, 3)), np.zeros(0, dtype=int)
-    return Contacts(z3, z3, z, z, z, z, link_names, z3)
 
 
 def odd_window(seconds: float, fps: float, polyorder: int, num_frames: int) -> int:

@@ -13,9 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainforge.contact import Contacts
 from terrainforge.links import FEET, in_group
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Contacts, Replay
 
 
 @dataclass(frozen=True)

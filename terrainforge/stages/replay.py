@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from terrainforge.motion import Motion
+from terrainforge.stages.evidence import Replay
 
 # Body name -> contact link group. Bodies not listed (head, upper arms, small links) still count
 # as robot volume for the penetration tests, but carry no samples.
@@ -55,45 +56,6 @@ class ReplayParams:
     seed: int = 0
     capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand", "left_hip", "right_hip",
                            "left_shin", "right_shin")
-
-
-@dataclass(frozen=True)
-class Replay:
-    fps: float
-    geom_names: tuple[str, ...]         # the V robot volumes: collision geoms, then EXTRA_VOLUMES
-    geom_link: tuple[str, ...]          # link group of each volume ("" if none)
-    seg_a: np.ndarray                   # (T, V, 3) capsule segment ends in the world (equal for spheres)
-    seg_b: np.ndarray                   # (T, V, 3)
-    radius: np.ndarray                  # (V,)
-    link_names: tuple[str, ...]         # sample link groups
-    sample_geom: np.ndarray             # (S,) index into the collision geoms (geom_pos/geom_rot)
-    sample_link: np.ndarray             # (S,) index into link_names
-    sample_local: np.ndarray            # (S, 3) position in the geom frame
-    normal_local: np.ndarray            # (S, 3) outward normal in the geom frame
-    root_pos: np.ndarray                # (T, 3) the floating base's position
-    geom_pos: np.ndarray                # (T, G, 3) collision geoms only
-    geom_rot: np.ndarray                # (T, G, 3, 3)
-
-    @property
-    def num_frames(self) -> int:
-        return int(self.geom_pos.shape[0])
-
-    @property
-    def num_samples(self) -> int:
-        return int(self.sample_geom.shape[0])
-
-    def samples_at(self, frame: int) -> np.ndarray:
-        """World positions (S, 3) of every sample at one frame."""
-        rot = self.geom_rot[frame, self.sample_geom]
-        return self.geom_pos[frame, self.sample_geom] + np.einsum("kij,kj->ki", rot, self.sample_local)
-
-    def samples(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World positions and normals (T, len(index), 3) of the given samples."""
-        g = self.sample_geom[index]
-        rot = self.geom_rot[:, g]                       # (T, K, 3, 3)
-        pos = self.geom_pos[:, g] + np.einsum("tkij,kj->tki", rot, self.sample_local[index])
-        nrm = np.einsum("tkij,kj->tki", rot, self.normal_local[index])
-        return pos, nrm
 
 
 def capsule_surface_samples(radius: float, half_length: float, count: int,

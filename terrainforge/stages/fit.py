@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainforge.contact import Contacts
 from terrainforge.geometry import min_area_rectangle
 from terrainforge.links import FEET, SEAT_LINKS, in_group
+from terrainforge.stages.evidence import BoxFit, Contacts
 
 
 @dataclass(frozen=True)
@@ -68,19 +68,6 @@ class FitParams:
     merge_fill: float = 0.85
     travel_min: float = 0.1
     travel_smoothing: float = 1.0
-
-
-@dataclass(frozen=True)
-class BoxFit:
-    """An oriented box: `rotation` columns are its axes in the world; axis 2 is the support normal
-    (the contact face is the +z face)."""
-
-    center: np.ndarray
-    half_size: np.ndarray
-    rotation: np.ndarray
-    members: np.ndarray      # indices into the contacts
-    horizontal: bool
-    crossed: bool = False    # stood on by the feet alone and aligned with the travel (axis 0)
 
 
 def tangent_frame(points: np.ndarray, normal: np.ndarray) -> np.ndarray:

@@ -18,12 +18,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from terrainforge.contact import Contacts
-from terrainforge.geometry import capsule_signed_distance
 from terrainforge.links import HANDS
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 
 
 @dataclass(frozen=True)
@@ -52,43 +49,6 @@ class PenetrationParams:
     span_padding: float = 0.1
     landing_window: float = 0.5
     landing_margin: float = 0.03
-
-
-@dataclass(frozen=True)
-class RobotVolume:
-    """The robot's proxies at all frames, flattened to (T*G) capsules, with a KD-tree on centres."""
-
-    seg_a: np.ndarray
-    seg_b: np.ndarray
-    radius: np.ndarray
-    frame: np.ndarray
-    link: np.ndarray           # link group name index per flattened capsule (-1: none)
-    tree: cKDTree
-    reach: float               # largest centre-to-surface distance of any proxy
-
-    @classmethod
-    def from_replay(cls, replay: Replay, link_names: tuple[str, ...]) -> "RobotVolume":
-        T, G = replay.seg_a.shape[:2]
-        link_of_geom = np.array([link_names.index(l) if l in link_names else -1 for l in replay.geom_link])
-        centres = 0.5 * (replay.seg_a + replay.seg_b)
-        half = 0.5 * np.linalg.norm(replay.seg_b[0] - replay.seg_a[0], axis=1)
-        return cls(seg_a=replay.seg_a.reshape(-1, 3), seg_b=replay.seg_b.reshape(-1, 3),
-                   radius=np.tile(replay.radius, T), frame=np.repeat(np.arange(T), G),
-                   link=np.tile(link_of_geom, T), tree=cKDTree(centres.reshape(-1, 3)),
-                   reach=float((half + replay.radius).max()))
-
-    def pairs(self, points: np.ndarray, extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """(point index, capsule index) of every capsule whose bounding sphere holds the point, in
-        no particular order (its users reduce over pairs). A dual-tree search, one array out: no
-        Python list per point."""
-        if len(points) == 0:
-            return np.zeros(0, int), np.zeros(0, int)
-        found = cKDTree(points).sparse_distance_matrix(self.tree, self.reach + extra, output_type="ndarray")
-        return found["i"].astype(int), found["j"].astype(int)
-
-    def signed_distance(self, point_index, capsule_index, points) -> np.ndarray:
-        return capsule_signed_distance(points[point_index], self.seg_a[capsule_index],
-                                       self.seg_b[capsule_index], self.radius[capsule_index])
 
 
 def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, padding: int,

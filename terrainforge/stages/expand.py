@@ -14,11 +14,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from terrainforge.contact import Contacts
-from terrainforge.fit import BoxFit
 from terrainforge.geometry import boxes_overlap, segment_intersects_box
 from terrainforge.links import HANDS
-from terrainforge.penetration import RobotVolume
+from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume, supported_share
 
 
 @dataclass(frozen=True)
@@ -191,17 +189,6 @@ def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
         mid = (lo_value + hi_value) / 2
         lo_value, hi_value = (mid, hi_value) if test(mid) else (lo_value, mid)
     return lo_value
-
-
-def supported_share(fit: BoxFit, contacts: Contacts, lo: np.ndarray, hi: np.ndarray,
-                    face_band: float) -> float:
-    """Share of the contacts touching the box's face (within `face_band` of it) whose plan position
-    lies on the (possibly shrunk) face; a horizontal box reads the contacts' rest points."""
-    points = contacts.rest if fit.horizontal else contacts.position
-    local = (points[fit.members] - fit.center) @ fit.rotation
-    local = local[np.abs(local[:, 2] - fit.half_size[2]) <= face_band]
-    inside = np.all((local[:, :2] >= lo[:2] - 1e-9) & (local[:, :2] <= hi[:2] + 1e-9), axis=1)
-    return float(inside.mean()) if len(inside) else 0.0
 
 
 def shrink_to_clear(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params: ExpandParams):

@@ -14,9 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainforge.contact import Contacts
-from terrainforge.fit import BoxFit
 from terrainforge.links import FEET, SEAT_LINKS, SUPPORT_LINKS
+from terrainforge.stages.evidence import BoxFit, Contacts
 
 CLIP_PRIORITY = ("stairs", "chair", "box", "other")
 

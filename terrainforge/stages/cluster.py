@@ -16,7 +16,8 @@ from scipy import sparse
 from sklearn.cluster import DBSCAN
 from sklearn.neighbors import radius_neighbors_graph
 
-from terrainforge.contact import Contacts
+from terrainforge.stages.evidence import Contacts
+
 
 
 @dataclass(frozen=True)

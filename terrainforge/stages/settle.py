@@ -19,11 +19,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from terrainforge.contact import Contacts
-from terrainforge.expand import supported_share
-from terrainforge.fit import BoxFit
 from terrainforge.geometry import box_signed_distance
-from terrainforge.penetration import RobotVolume
+from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume, supported_share
 
 # (axis, side) of each face in the box frame; the first is the contact face (+z).
 FACES = ((2, 1), (0, 1), (0, -1), (1, 1), (1, -1), (2, -1))
@@ -37,7 +34,7 @@ class SettleParams:
     segment_step: spacing (m) of the samples along each proxy's segment.
     min_half_size: a box thinner than twice this (m) along any axis after settling is dropped.
     min_supported: least share of the box's face contacts that must stay over its settled face
-        (`expand.supported_share`); face_band: contacts within this (m) of the face count."""
+        (`evidence.supported_share`); face_band: contacts within this (m) of the face count."""
 
     max_depth: float = 0.005
     max_lower: float = 0.03
