@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import signal
 import time
@@ -12,7 +13,7 @@ from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from terrainforge import __version__
+from terrainforge import __version__, paramspec
 from terrainforge.corpus import MOTION_SUFFIXES, Failure, Summary, discover, one_line, run_batches
 from terrainforge.dataset import (ROW_GROUP_CLIPS, SCHEMA_VERSION, DatasetError, dataset_metadata, read_dataset,
                                   read_metadata, records_from_table)
@@ -270,9 +271,12 @@ def export(data: str, clip: str, out: str, robot: str | None = None) -> int:
 def params_toml() -> str:
     """The default parameters as a TOML file a user can edit and pass with --config."""
     lines = ["# terrainforge stage parameters (defaults); pass an edited copy with --config"]
-    for stage, values in PipelineParams().to_dict().items():
+    defaults = PipelineParams()
+    for stage, values in defaults.to_dict().items():
         lines.append(f"\n[{stage}]")
+        fields = {f.name: f for f in dataclasses.fields(getattr(defaults, stage))}
         for name, value in values.items():
+            lines.append(f"# {paramspec.describe(fields[name])}")
             if isinstance(value, (tuple, list)):
                 text = "[" + ", ".join(json.dumps(v) for v in value) + "]"
             elif isinstance(value, bool):

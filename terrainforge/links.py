@@ -7,8 +7,9 @@ from __future__ import annotations
 FEET = ("foot",)
 SEAT_LINKS = ("pelvis", "hip", "thigh")        # what a body sits on
 HANDS = ("hand", "forearm")                     # what reaches for tables, walls and carried things
+TORSO = ("torso",)                              # lies on a bench, leans on a backrest
 LEGS_AND_BODY = ("foot", "shin") + SEAT_LINKS   # rest on supports from above only
-SUPPORT_LINKS = ("foot", "shin") + SEAT_LINKS + ("torso",)   # bear the body's weight
+SUPPORT_LINKS = ("foot", "shin") + SEAT_LINKS + TORSO   # bear the body's weight
 
 
 def in_group(name: str, group: tuple[str, ...]) -> bool:

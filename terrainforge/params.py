@@ -13,7 +13,6 @@ Unknown stages or names are errors (a typo must not be silently ignored).
 from __future__ import annotations
 
 import dataclasses
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,35 +30,20 @@ from terrainforge.stages.replay import ReplayParams
 from terrainforge.stages.settle import SettleParams
 
 
-# Parameters that may be zero (everything else numeric is a length, time, speed, count or
-# threshold that must be positive); cosines and shares must also be at most 1.
-MAY_BE_ZERO = {"seed"}
-AT_MOST_ONE = ("_cos", "share", "alignment", "fill", "ratio")
-MAX_POLYORDER = 5      # a Savitzky-Golay fit of higher order follows the noise it should smooth
-
-
 def check_ranges(stage: str, values, source: str = "parameters") -> None:
-    """Range checks on a stage's parameters; ParamsError naming the first bad one. Fields declared
-    with `paramspec.param` are checked against their declared range; the others by the naming
-    rules above (MAY_BE_ZERO, AT_MOST_ONE)."""
+    """ParamsError naming the first parameter of a stage outside its declared range (every field
+    of a stage's parameters is declared with `paramspec.param`; an undeclared one is a bug)."""
+    undeclared = [f.name for f in dataclasses.fields(values) if paramspec.spec_of(f) is None]
+    if undeclared:
+        raise TypeError(f"{type(values).__name__}.{undeclared[0]} is not declared with paramspec.param")
     declared = paramspec.problems(stage, values)
     if declared:
         raise ParamsError(f"{source}: {declared[0]}")
-    for f in dataclasses.fields(values):
-        if paramspec.spec_of(f) is not None:
-            continue
-        v = getattr(values, f.name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            continue
-        name = f"{stage}.{f.name}"
-        if not math.isfinite(v):
-            raise ParamsError(f"{source}: {name} must be a finite number, got {v}")
-        if v < 0 or (v == 0 and f.name not in MAY_BE_ZERO):
-            raise ParamsError(f"{source}: {name} must be {'>= 0' if f.name in MAY_BE_ZERO else '> 0'}, got {v}")
-        if f.name.endswith(AT_MOST_ONE) and v > 1:
-            raise ParamsError(f"{source}: {name} must be at most 1, got {v}")
-        if f.name == "polyorder" and v > MAX_POLYORDER:
-            raise ParamsError(f"{source}: {name} must be at most {MAX_POLYORDER}, got {v}")
+
+
+def _tuples(value):
+    """A TOML array as the tuple (of tuples: `contact.carriers`) a frozen parameter holds."""
+    return tuple(map(_tuples, value)) if isinstance(value, list) else value
 
 
 class ParamsError(ValueError):
@@ -101,7 +85,7 @@ class PipelineParams:
                 if expected is float and isinstance(value, int) and not isinstance(value, bool):
                     table[name] = float(value)
                 elif expected is tuple and isinstance(value, list):
-                    table[name] = tuple(value)
+                    table[name] = _tuples(value)
                 elif not isinstance(table[name], expected):
                     raise ParamsError(f"{source}: {stage}.{name} must be {expected.__name__}, "
                                       f"got {type(value).__name__}")

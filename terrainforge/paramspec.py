@@ -45,6 +45,8 @@ class ParamSpec:
             items = value if isinstance(value, tuple) else (value,)
             bad = [v for v in items if v not in self.choices]
             return f"must be {self.range_text()}, got {bad[0]!r}" if bad else None
+        if isinstance(value, tuple):  # a tuple of numbers: each item in the range
+            return next(filter(None, map(self.problem, value)), None)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             return None
         if not math.isfinite(value):
@@ -83,8 +85,17 @@ def describe(field: dataclasses.Field) -> str:
     spec = spec_of(field)
     if spec is None:
         return ""
-    unit = f"{spec.unit}; " if spec.unit else ""
-    return f"{spec.doc} ({unit}{spec.range_text()})"
+    bounded = spec.choices is not None or any(b is not None for b in (spec.gt, spec.ge, spec.lt, spec.le))
+    notes = [n for n in (spec.unit, spec.range_text() if bounded else "") if n]
+    return f"{spec.doc} ({'; '.join(notes)})" if notes else spec.doc
+
+
+def check(stage: str, values: Any) -> None:
+    """ValueError naming the first declared field of `values` outside its range (a stage's
+    parameters checked on construction, in its __post_init__)."""
+    found = problems(stage, values)
+    if found:
+        raise ValueError(found[0])
 
 
 def problems(stage: str, values: Any) -> list[str]:

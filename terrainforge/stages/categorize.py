@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainforge.links import FEET, SEAT_LINKS, SUPPORT_LINKS
+from terrainforge.links import FEET, SEAT_LINKS, SUPPORT_LINKS, TORSO
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts
 
 CLIP_PRIORITY = ("stairs", "chair", "box", "other")
@@ -22,16 +23,16 @@ CLIP_PRIORITY = ("stairs", "chair", "box", "other")
 
 @dataclass(frozen=True)
 class CategorizeParams:
-    """seat_height: range (m above the floor) of a seat's top; seat_share: least share of a support's
-    contacts made by pelvis, hips or thighs for it to be a seat; step_gap: least height difference
-    (m) between neighbouring treads; step_reach: largest plan distance (m) between neighbouring
-    treads' edges; backrest_reach: largest distance (m) from a backrest to its seat."""
+    """What makes a support a seat, a tread or a box."""
 
-    seat_height: tuple = (0.25, 0.8)
-    seat_share: float = 0.3
-    step_gap: float = 0.05
-    step_reach: float = 0.35
-    backrest_reach: float = 0.5
+    seat_height: tuple = param((0.25, 0.8), "range of a seat's top above the floor (stools to bar "
+                               "stools for a 1.3 m robot)", unit="m", ge=0, le=3)
+    seat_share: float = param(0.3, "least share of a support's contacts made by pelvis, hips or thighs "
+                              "for it to be a seat", ge=0, le=1)
+    step_gap: float = param(0.05, "least height difference between neighbouring treads", unit="m", gt=0)
+    step_reach: float = param(0.35, "largest plan distance between neighbouring treads' edges",
+                              unit="m", gt=0)
+    backrest_reach: float = param(0.5, "largest distance from a backrest to its seat", unit="m", gt=0)
 
 
 
@@ -77,7 +78,7 @@ def categorize(fits: list[BoxFit], contacts: Contacts, floor_z: float,
                 cats[i] = cats[j] = "stairs"
     seats = [f for f, c in zip(fits, cats) if c == "chair"]
     for i, f in enumerate(fits):
-        if not f.horizontal and link_share(contacts, f.members, ("torso",)) >= 0.5 and \
+        if not f.horizontal and link_share(contacts, f.members, TORSO) >= 0.5 and \
                 any(plan_gap(f, s) <= params.backrest_reach for s in seats):
             cats[i] = "chair"
     clip = next((c for c in CLIP_PRIORITY if c in cats), "none")

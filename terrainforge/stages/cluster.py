@@ -16,28 +16,25 @@ from scipy import sparse
 from sklearn.cluster import DBSCAN
 from sklearn.neighbors import radius_neighbors_graph
 
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts
 
 
 
 @dataclass(frozen=True)
 class ClusterParams:
-    """radius: neighbourhood (m) of the affinity graph (wide enough to join two feet on one tread).
-    normal_cos: least cosine between linked support normals.
-    plane_offset: largest distance (m) of a neighbour from a point's tangent plane.
-    min_samples: DBSCAN core-point size (neighbours including the point).
-    min_points: smallest cluster kept as a support.
-    up_cos: support normals with z above this face up; two such points link by the difference of
-        their rest heights alone: on the curved proxies that rest on one top (two knees on a
-        platform, both hips on a seat) the samples that stop tilt every way, and a tilted normal's
-        tangent plane rises steeply across the 20 cm between the knees."""
+    """The affinity graph and DBSCAN that separate the supports."""
 
-    radius: float = 0.25
-    normal_cos: float = 0.85
-    plane_offset: float = 0.03
-    min_samples: int = 3
-    min_points: int = 8
-    up_cos: float = 0.8
+    radius: float = param(0.25, "neighbourhood of the affinity graph (wide enough to join two feet on "
+                          "one tread)", unit="m", gt=0)
+    normal_cos: float = param(0.85, "least cosine between linked support normals", ge=-1, le=1)
+    plane_offset: float = param(0.03, "largest distance of a neighbour from a point's tangent plane",
+                                unit="m", gt=0)
+    min_samples: int = param(3, "DBSCAN core-point size (neighbours including the point)", ge=1)
+    min_points: int = param(8, "smallest cluster kept as a support", ge=1)
+    up_cos: float = param(0.8, "two support normals with z above this link by the difference of their "
+                          "rest heights alone: the curved proxies resting on one top (two knees, both "
+                          "hips) stop with normals tilted every way", ge=-1, le=1)
 
 
 def affinity_graph(position: np.ndarray, support_normal: np.ndarray,

@@ -19,114 +19,111 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 from scipy.signal import savgol_filter
 
+from terrainforge import paramspec
 from terrainforge.geometry import point_segment_distance
-from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, in_group
+from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
+from terrainforge.motion import TARGET_FPS
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay, empty_contacts
 
 
 @dataclass(frozen=True)
 class ContactParams:
-    """smoothing_window: Savitzky-Golay window (s); polyorder: its polynomial order.
-    still_normal_speed / still_tangent_speed: speeds (m/s) below which a sample counts as still.
-    decel: normal deceleration (m/s^2) that marks an impact; decel_window: how recent it must be (s).
-    seat_links / seat_decel: links that sit (pelvis, hips, thighs) and their impact threshold
-        (m/s^2): a body lowers itself onto a seat more gently than a foot lands on a step (the
-        hips arrive at 0.15 m/s and stop within 0.15 s, about 1 m/s^2 after smoothing); the
-        upward-support rule, the implied-solid probes and the two-sided-seat rule guard them.
-        seat_min_duration: their shortest contact (s): a body sits for a while, while the bottom of
-        a squat (lifting a box from the floor) pauses for a moment.
-    decel_alignment: least cosine between the deceleration and the normal: a support stops motion
-        into it, so a body that stops moving sideways makes no contact on its down-facing side.
-    max_displacement: drift (m) from the contact's start that ends it; slide_speed (m/s) likewise.
-    min_duration: shortest contact kept (s).
-    initial_band: at frame 0, samples this close (m) to the lowest sample are already in contact.
-    upward_links / upward_cos: links that can only rest on a support from above (feet, legs, pelvis):
-        their contacts count only where the support's normal is within acos(upward_cos) of up.
-        Torso (lying, backrest) and hands (tables, walls) may touch supports facing any way.
-    overhead_links / overhead_cos: links whose contacts do not count on supports facing down, with
-        a normal's z below -overhead_cos (hands and forearms: an arm that stops at the top of its
-        swing stops its upward-facing side).
-    carried_links: links whose impact is measured relative to the body that carries them: a hand that
-        stops because the whole body stopped (landing on a seat, a hop, lying back onto a bench with
-        the arms held up) was carried, it did not touch anything.
-        carriers: (carried link, carrier link) pairs: the impact must show both relative to the root's
-        translation (above carried_decel) and relative to the carrier's rigid-body motion at the
-        sample (translation, rotation and centripetal terms), above carrier_decel: an arm held still
-        on a torso that pitches back and stops decelerates in the world and relative to the root,
-        not relative to the torso. carrier_decel is low: hands that land on a box the body leans
-        onto stop while the torso decelerates too, so their motion relative to it changes less.
-        "root" as the carrier: the root's translation only (when the whole body pitches back and
-        stops it is the torso that touches a support, so the torso's own rotation stays in its
-        measure).
-        carried_decel: their impact threshold (m/s^2): hands are placed on a table gently, and the
-        relative measure already discounts the body's own stops. carried_min_duration: their shortest
-        contact (s): a hand rests on a table for a while, an arm swing pauses for a moment.
-    rest_min_cos: each contact also records where its proxy would rest on a horizontal support (the
-        lower surface under the sample: a seated hip's side samples stop too, and the seat is under
-        the capsule, not under them); a cylinder tilted more than acos(rest_min_cos) from the
-        horizontal counts as tilted that much. rest_reach: a proxy's lowest point within this plan
-        distance (m) of the sample's rest point replaces it (a tilted hip capsule rests on its low
-        end even when only samples on its upper half stopped along their normals).
-    stance_speed / stance_min_duration / stance_drift / min_step: foot stances, found without an
-        impact (real feet glide onto treads): the foot's smoothed speed stays below stance_speed
-        (m/s; a swing foot moves at 1-4 m/s, a planted one only skates, 1-3 cm over a 0.3-0.8 s
-        stance) for at least stance_min_duration (s; a swing foot reverses direction in well under
-        0.1 s, a real stance lasts 0.3 s or more), drifting at most stance_drift (m) from where it
-        started before a new stance begins (gaps of at most stance_gap s in the slow frames are
-        closed: half the shortest swing of a fast stair climb, 0.3 s, so no footfall hides in one,
-        while tracking jitter breaks a stance for a frame or two); and since its previous stance the foot moved by at least
-        min_step (m) relative to the other foot (a footfall ends a swing; a body that rises with
-        both feet fixed to it stepped on nothing). Standing at the first frame is a stance too.
-        stance_pelvis: least median height (m) of the pelvis above the foot's lowest point in a
-        stance: the G1's pelvis stands 0.79 m above its soles, and a foot carries the body only with
-        the hips over it; with the pelvis lower than half that the body sits, kneels, crawls or lies,
-        its weight is on the seat, the knees or the hands, which make their own (impact) contacts.
-        sole_band: in a stance, the foot's samples facing down whose mean height lies within this
-        band (m) of the foot's lowest point make its contacts (a sole pitched 8 degrees over its
-        0.15 m length).
-    ankle_reach: shin samples this close (m) to their own foot's proxies are never contacts: the
-        G1's shin proxy ends at the ankle, 12 cm above the sole, where the real foot is and makes
-        the contact (a planted leg's still ankle end otherwise reads as a support beside the foot);
-        kneeling touches with the knee end, 0.35 m up.
+    """When a surface sample is in contact: smoothing, impacts, stillness, stances.
+
     Seat contacts still open at the last frame are kept when they last min_duration: their true
     length is unknown (a seat reached in the clip's last second), and seat_min_duration is there to
     reject pauses that end (the bottom of a squat). Hands keep carried_min_duration: a clip that ends
-    in a held pose stops its arms mid-air.
-    chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
+    in a held pose stops its arms mid-air."""
 
-    smoothing_window: float = 0.14
-    polyorder: int = 2
-    still_normal_speed: float = 0.06
-    still_tangent_speed: float = 0.06
-    decel: float = 2.0
-    seat_links: tuple = SEAT_LINKS
-    seat_decel: float = 1.0
-    seat_min_duration: float = 0.5
-    decel_alignment: float = 0.7
-    decel_window: float = 0.2
-    max_displacement: float = 0.03
-    slide_speed: float = 0.15
-    min_duration: float = 0.15
-    initial_band: float = 0.02
-    upward_links: tuple = LEGS_AND_BODY
-    upward_cos: float = 0.8
-    overhead_links: tuple = HANDS
-    overhead_cos: float = 0.2
-    carried_links: tuple = ("hand", "forearm", "torso")
-    carriers: tuple = (("hand", "torso"), ("forearm", "torso"), ("torso", "root"))
-    carried_decel: float = 1.5
-    carrier_decel: float = 0.5
-    carried_min_duration: float = 0.4
-    rest_min_cos: float = 0.5
-    rest_reach: float = 0.06
-    stance_speed: float = 0.2
-    stance_min_duration: float = 0.15
-    stance_drift: float = 0.04
-    stance_gap: float = 0.15
-    stance_pelvis: float = 0.4
-    min_step: float = 0.05
-    sole_band: float = 0.02
-    ankle_reach: float = 0.15
+    smoothing_window: float = param(0.14, "Savitzky-Golay window over which positions are smoothed "
+                                    "(mocap jitter spans a few frames, an impact ~0.1 s)", unit="s",
+                                    gt=0, le=2)
+    polyorder: int = param(2, "polynomial order of the Savitzky-Golay fit (a higher order follows the "
+                           "noise it should smooth)", ge=0, le=5)
+    still_normal_speed: float = param(0.06, "speed along the normal below which a sample counts as "
+                                      "still (a swing foot moves at 1-4 m/s)", unit="m/s", gt=0, le=1)
+    still_tangent_speed: float = param(0.06, "tangential speed below which a sample counts as still",
+                                       unit="m/s", gt=0, le=1)
+    decel: float = param(2.0, "normal deceleration that marks an impact (a support stops a body "
+                         "abruptly; a hand pausing mid-air slows down gently)", unit="m/s^2", gt=0)
+    seat_links: tuple = param(SEAT_LINKS, "links that sit (pelvis, hips, thighs), with their own impact "
+                              "threshold and shortest contact")
+    seat_decel: float = param(1.0, "impact threshold of seat_links: a body lowers itself onto a seat "
+                              "more gently than a foot lands (hips arrive at 0.15 m/s and stop within "
+                              "0.15 s, about 1 m/s^2 after smoothing)", unit="m/s^2", gt=0)
+    seat_min_duration: float = param(0.5, "shortest seat-link contact: a body sits for a while, while "
+                                     "the bottom of a squat pauses for a moment", unit="s", gt=0)
+    decel_alignment: float = param(0.7, "least cosine between the deceleration and the normal: a support "
+                                   "stops motion into it, so a body that stops moving sideways makes "
+                                   "no contact on its down-facing side", ge=-1, le=1)
+    decel_window: float = param(0.2, "how recent the impact must be when the sample comes to rest",
+                                unit="s", gt=0, le=2)
+    max_displacement: float = param(0.03, "drift from the contact's start that ends it (retargeted "
+                                    "feet skate 1-3 cm)", unit="m", gt=0)
+    slide_speed: float = param(0.15, "sliding faster than this ends a contact", unit="m/s", gt=0)
+    min_duration: float = param(0.15, "shortest contact kept", unit="s", gt=0)
+    initial_band: float = param(0.02, "at frame 0, samples this close to the lowest sample are already "
+                                "in contact (something holds the robot up before the clip starts)",
+                                unit="m", ge=0)
+    upward_links: tuple = param(LEGS_AND_BODY, "links that can only rest on a support from above "
+                                "(feet, legs, pelvis); torso and hands may touch supports facing any way")
+    upward_cos: float = param(0.8, "upward_links count only where the support normal's z exceeds this "
+                              "cosine", ge=-1, le=1)
+    overhead_links: tuple = param(HANDS, "links whose contacts do not count on supports facing down (an "
+                                  "arm that stops at the top of its swing stops its upward side)")
+    overhead_cos: float = param(0.2, "a support faces down when its normal's z is below -overhead_cos",
+                                ge=-1, le=1)
+    carried_links: tuple = param(HANDS + TORSO, "links whose impact is measured relative "
+                                 "to the body that carries them: a hand that stops because the whole "
+                                 "body stopped touched nothing")
+    carriers: tuple = param((("hand", "torso"), ("forearm", "torso"), ("torso", "root")),
+                            "(carried link, carrier link) pairs: the impact must also show relative to "
+                            "the carrier's rigid-body motion (an arm held still on a torso that pitches "
+                            "back and stops); 'root' is the root's translation only")
+    carried_decel: float = param(1.5, "impact threshold of carried_links relative to the root's "
+                                 "translation (hands are placed on a table gently)", unit="m/s^2", gt=0)
+    carrier_decel: float = param(0.5, "their impact threshold relative to the carrier, low: hands that "
+                                 "land on a box the body leans onto stop while the torso decelerates "
+                                 "too", unit="m/s^2", gt=0)
+    carried_min_duration: float = param(0.4, "shortest carried-link contact: a hand rests on a table for "
+                                        "a while, an arm swing pauses for a moment", unit="s", gt=0)
+    rest_min_cos: float = param(0.5, "a proxy tilted more than acos(rest_min_cos) from the horizontal "
+                                "counts as tilted that much when its rest point (the lower surface "
+                                "under the sample) is found", ge=0, le=1)
+    rest_reach: float = param(0.06, "a proxy's lowest point within this plan distance of the sample's "
+                              "rest point replaces it (a tilted hip capsule rests on its low end)",
+                              unit="m", ge=0)
+    stance_speed: float = param(0.2, "a foot stands while its smoothed speed stays below this (a swing "
+                                "foot moves at 1-4 m/s, a planted one skates a few cm/s)", unit="m/s", gt=0)
+    stance_min_duration: float = param(0.15, "shortest stance (a swing foot reverses in well under "
+                                       "0.1 s, a real stance lasts 0.3-0.8 s)", unit="s", gt=0)
+    stance_drift: float = param(0.04, "drift from where a stance started before a new one begins",
+                                unit="m", gt=0)
+    stance_gap: float = param(0.15, "gaps in a stance's slow frames up to this long are closed (half "
+                              "the shortest swing of a fast climb; jitter breaks a stance for a frame "
+                              "or two)", unit="s", ge=0)
+    stance_pelvis: float = param(0.4, "least median height of the pelvis above the foot in a stance "
+                                 "(half the G1's standing height: lower, the body sits, kneels or lies "
+                                 "and its weight is on other links)", unit="m", ge=0)
+    min_step: float = param(0.05, "least motion of a foot relative to the other since its previous "
+                            "stance (a body that rises with both feet fixed to it stepped on nothing)",
+                            unit="m", ge=0)
+    sole_band: float = param(0.02, "the foot's samples facing down within this of its lowest point "
+                             "make a stance's contacts (a sole pitched 8 degrees over its 0.15 m length)",
+                             unit="m", ge=0)
+    ankle_reach: float = param(0.15, "shin samples this close to their own foot's proxies are never "
+                               "contacts: the G1's shin proxy ends at the ankle, 12 cm above the sole; "
+                               "kneeling touches with the knee end, 0.35 m up", unit="m", ge=0)
+
+    def __post_init__(self) -> None:
+        paramspec.check("contact", self)
+        # The clip is resampled to TARGET_FPS before replay; a fit as wide as its window is no
+        # smoothing (scipy would widen it silently).
+        samples = int(round(self.smoothing_window * TARGET_FPS)) | 1
+        if self.polyorder >= samples:
+            raise ValueError(f"contact.polyorder must be less than smoothing_window in samples at "
+                             f"{TARGET_FPS:g} Hz ({samples}), got {self.polyorder}")
 
 
 def odd_window(seconds: float, fps: float, polyorder: int, num_frames: int) -> int:

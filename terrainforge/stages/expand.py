@@ -16,77 +16,63 @@ import numpy as np
 
 from terrainforge.geometry import boxes_overlap, segment_intersects_box
 from terrainforge.links import HANDS
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume, supported_share
 
 
 @dataclass(frozen=True)
 class ExpandParams:
-    """max_growth: furthest (m) a side face moves out; iterations: binary-search steps.
-    crossed_growth: furthest (m) the faces across the travel move out on a support the feet alone
-        stood on while the robot travelled over it (a tread): it was walked onto from behind and
-        off ahead, so where its soles stop is the best evidence of its depth; beyond them lie the
-        neighbouring treads' nose and riser, which a face grown up to the robot would cover (a
-        foot on a 0.25 m tread overhangs it, and the other foot stands elsewhere on the next).
-    tolerance: depth (m) by which the robot may touch the box its contacts imply (its own contact
-        surface included), at most tolerance_share of a proxy's radius (a 1 cm sole capsule may
-        not lie wholly inside a box: a foot standing on the floor next to a tread). growth_tolerance: the same for the volume added by growth, for every link
-        (no deeper than the settle stage's limit, so that growth never overshoots what settle would
-        take back, possibly by lowering the whole top).
-    contact_tolerance: the same for the links that made the box's contacts, during those contacts
-        and `contact_padding` frames around them (soles sink into real supports by centimetres,
-        and a link is already on the support just before it comes to rest); it applies to the box
-        the contacts imply, while volume added by growth must clear every link by `growth_tolerance`.
-    top_sink: depth (m) by which the links that made a horizontal box's contacts may enter it through
-        its top at any frame, not only during their detected contacts: a seated hip keeps resting on
-        the seat after it rolled back (reclining, leaning on a backrest) and its contact span ended,
-        without a new impact to start another. Only the top: passing through a side face is not
-        resting on it. (The settle stage then lowers the top to the sunken surface.)
-    growth_sink: the same over grown volume (m, at least growth_tolerance): thighs that rest
-        level with a seat reach past its front edge, and growth must not follow them there. Within
-        `contact_padding` frames of a contact's start (the impact), top_sink applies to grown volume
-        too: a body landing on a seat sinks into it for a moment and rebounds.
-    min_thickness: thinnest (m) horizontal box kept when the robot passes beneath it.
-    max_shrink: furthest (m) a side face is pulled in when the initial box meets the robot (a seat's
-        front edge under the thighs hanging over it; parts carried past the edge leave contacts too).
-    thin_links: horizontal supports touched only by these (a table under the hands) grow as a slab
-        first and then reach down as far as the robot allows, instead of standing on the floor first,
-        but by at most thin_max_depth (m) below their top: what lies under a surface only the hands
-        touched is not observable, and a table top is a few centimetres thick (the free space under
-        a table is what a height field cannot hold).
-    min_supported: least share of the box's contacts that must stay on a shrunk contact face;
-        a patch the robot keeps moving through is no support. face_band: contacts within this (m)
-        of the face count as touching it.
-    patch_half: half size (m) of the patch a contact implies by itself (the fit's padding): the
-        initial box is first reduced to the contacts whose own patch is clear (`prune_to_clear`).
-    top_drop / drop_step: before growth a horizontal box's top comes down by up to top_drop (m)
-        to the lowest proxy resting level on its footprint (its lower surface there varying by at
-        most level_span m; `resting_drop`; proxies sampled every drop_step m along their segments).
-    obstacle_margin: a grown slab meets another primitive only where it does so at least this far
-        (m) inside its extent across the growth direction: a face growing along a neighbour's side
-        (the next tread, grown up to this one) must not stop at once because the two boxes came out
-        of their own minimum-area rectangles a fraction of a degree apart."""
+    """How far each box grows, and by how much the robot may touch it while it does."""
 
-    max_growth: float = 0.2
-    crossed_growth: float = 0.2
-    iterations: int = 10
-    tolerance: float = 0.01
-    tolerance_share: float = 0.5
-    growth_tolerance: float = 0.005
-    contact_tolerance: float = 0.03
-    contact_padding: int = 10
-    top_sink: float = 0.03
-    growth_sink: float = 0.005
-    min_thickness: float = 0.04
-    max_shrink: float = 0.06
-    thin_links: tuple = HANDS
-    thin_max_depth: float = 0.1
-    min_supported: float = 0.6
-    face_band: float = 0.015
-    patch_half: float = 0.02
-    top_drop: float = 0.02
-    drop_step: float = 0.01
-    level_span: float = 0.01
-    obstacle_margin: float = 0.01
+    max_growth: float = param(0.2, "furthest a side face moves out", unit="m", ge=0)
+    crossed_growth: float = param(0.2, "furthest the faces across the travel move out on a tread the "
+                                  "feet alone stood on: where its soles stop is the best evidence of "
+                                  "its depth, and beyond lie the neighbouring treads' nose and riser",
+                                  unit="m", ge=0)
+    iterations: int = param(10, "binary-search steps of each face's growth", ge=1, le=64)
+    tolerance: float = param(0.01, "depth by which the robot may touch the box its contacts imply",
+                             unit="m", ge=0)
+    tolerance_share: float = param(0.5, "and at most this share of a proxy's radius (a 1 cm sole "
+                                   "capsule may not lie wholly inside a box)", ge=0, le=1)
+    growth_tolerance: float = param(0.005, "the same for volume added by growth, for every link (no "
+                                    "deeper than settle's limit, so growth never overshoots what "
+                                    "settle would take back)", unit="m", ge=0)
+    contact_tolerance: float = param(0.03, "the same for the links that made the box's contacts, "
+                                     "during them (soles sink into real supports by centimetres)",
+                                     unit="m", ge=0)
+    contact_padding: int = param(10, "frames around those contacts where contact_tolerance applies (a "
+                                 "link is on the support just before it comes to rest)", unit="frames",
+                                 ge=0)
+    top_sink: float = param(0.03, "depth by which the links that made a horizontal box's contacts may "
+                            "enter it through its top at any frame (a seated hip keeps resting after "
+                            "it rolled back and its contact span ended)", unit="m", ge=0)
+    growth_sink: float = param(0.005, "the same over grown volume, at least growth_tolerance (thighs "
+                               "resting level with a seat reach past its front edge)", unit="m", ge=0)
+    min_thickness: float = param(0.04, "thinnest horizontal box kept when the robot passes beneath it",
+                                 unit="m", gt=0)
+    max_shrink: float = param(0.06, "furthest a side face is pulled in when the initial box meets the "
+                              "robot (a seat's front edge under the thighs hanging over it)", unit="m",
+                              ge=0)
+    thin_links: tuple = param(HANDS, "horizontal supports touched only by these (a table under the "
+                              "hands) grow as a slab first and then reach down")
+    thin_max_depth: float = param(0.1, "by at most this below their top: what lies under a surface only "
+                                  "hands touched is not observable", unit="m", gt=0)
+    min_supported: float = param(0.6, "least share of the box's contacts that must stay on a shrunk "
+                                 "contact face (a patch the robot keeps moving through is no "
+                                 "support)", ge=0, le=1)
+    face_band: float = param(0.015, "contacts within this of the face count as touching it", unit="m",
+                             ge=0)
+    patch_half: float = param(0.02, "half size of the patch a contact implies by itself (the fit's "
+                              "padding)", unit="m", ge=0)
+    top_drop: float = param(0.02, "before growth a horizontal top comes down by up to this to the "
+                            "lowest proxy resting level on its footprint", unit="m", ge=0)
+    drop_step: float = param(0.01, "spacing of the samples along the proxies' segments for that",
+                             unit="m", gt=0)
+    level_span: float = param(0.01, "largest variation of the proxies' lower surface over a resting "
+                              "level", unit="m", ge=0)
+    obstacle_margin: float = param(0.01, "a grown slab meets another primitive only this far inside "
+                                   "its extent across the growth (neighbouring treads' rectangles lie "
+                                   "a fraction of a degree apart)", unit="m", ge=0)
 
 
 def segment_box_distance(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,

@@ -16,58 +16,57 @@ import numpy as np
 
 from terrainforge.geometry import min_area_rectangle
 from terrainforge.links import FEET, SEAT_LINKS, in_group
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts
 
 
 @dataclass(frozen=True)
 class FitParams:
-    """up_cos: clusters whose mean support normal has z above this are horizontal supports.
-    level_band: a horizontal support's top is the median rest height of its contacts within this
-        height (m) of their lowest level; parts resting on the surface touch it, parts above it only
-        move with them (seated, the G1's hips rest on the seat and its pelvis sphere hangs 4 cm above;
-        a tilted hip capsule rests on its low end). The level starts at the `level_percentile`-th
-        percentile of the rest heights (a few stray low points do not lower it; a tilted shin that
-        touches a platform near one end has only a few samples that low).
-    touch_band / hover_band: only contacts whose rest point lies at most touch_band (m) below the
-        top and hover_band (m) above it delimit the box in plan: those that rest on it, and parts
-        carried just above it (a seated pelvis over the back of a seat). A swing shin's side below
-        a tread's nose, or an arm held high over a table, say nothing about where the support ends
-        (contacts whose own patch the robot enters are cut away in expansion). Fewer than 3: all.
-    padding: margin (m) added around the points in the tangent plane (a contact patch is not a point).
-    A cluster is split in two where one cut along a principal axis leaves two rectangles whose area
-    is at most `split_ratio` of the whole and at least `min_empty_area` (m^2) smaller (two feet side
-    by side on one tread leave too little empty space to be split).
-    max_depth: deepest recursion; slab_thickness: depth (m) of non-horizontal boxes;
-    min_points: smallest part a split may leave.
-    merge_gap / merge_fill: grown horizontal boxes at one height (2 cm) whose footprints come within
-        merge_gap (m) of each other and together fill at least merge_fill of their union's
-        minimum-area rectangle are merged into one (a split that growth has filled back in); boxes
-        whose footprints overlap always are.
-    travel_min: a support stood on by one foot alone is aligned with the root's plan travel over
-        its contacts' frames when the root moved at least this far (m): one climbs a tread facing
-        its riser, so its edges are square to the travel, while a sole patch's own rectangle has the
-        foot's yaw (feet splay 10-20 degrees, and a patch on a 0.25 m deep tread is foot-sized).
-        travel_smoothing: the root's path is first averaged over this long (s), a gait cycle, which
-        cancels the sideways sway of each step.
-    seat_links: links that sit; a horizontal support touched only by seat links must be touched
-        by both sides' hips or thighs (else a raised leg pausing, or a post under the pelvis)."""
+    """How each cluster becomes a box, and when a box is split or merged.
 
-    up_cos: float = 0.8
-    level_band: float = 0.006
-    level_percentile: float = 5.0
-    touch_band: float = 0.01
-    hover_band: float = 0.05
-    padding: float = 0.02
-    split_ratio: float = 0.7
-    min_empty_area: float = 0.04
-    max_depth: int = 4
-    slab_thickness: float = 0.1
-    seat_links: tuple = SEAT_LINKS
-    min_points: int = 6
-    merge_gap: float = 0.02
-    merge_fill: float = 0.85
-    travel_min: float = 0.1
-    travel_smoothing: float = 1.0
+    A cluster is split in two where one cut along a principal axis leaves two rectangles whose area
+    is at most `split_ratio` of the whole and at least `min_empty_area` smaller; grown horizontal
+    boxes at one height (2 cm) whose footprints come within `merge_gap` and together fill at least
+    `merge_fill` of their union's minimum-area rectangle are merged (a split that growth has filled
+    back in); boxes whose footprints overlap always are."""
+
+    up_cos: float = param(0.8, "clusters whose mean support normal has z above this are horizontal "
+                          "supports", ge=-1, le=1)
+    level_band: float = param(0.006, "a horizontal support's top is the median rest height of its "
+                              "contacts within this of their lowest level (parts resting on the "
+                              "surface touch it, parts above it only move with them)", unit="m", ge=0)
+    level_percentile: float = param(5.0, "the lowest level starts at this percentile of the rest "
+                                    "heights (a few stray low points do not lower it)", unit="%",
+                                    ge=0, le=100)
+    touch_band: float = param(0.01, "contacts resting at most this below the top delimit the box in "
+                              "plan (a swing shin below a tread's nose says nothing about its edge)",
+                              unit="m", ge=0)
+    hover_band: float = param(0.05, "and those at most this above it (a seated pelvis over the back of "
+                              "a seat)", unit="m", ge=0)
+    padding: float = param(0.02, "margin added around the points in the tangent plane (a contact patch "
+                           "is not a point)", unit="m", ge=0)
+    split_ratio: float = param(0.7, "a split's two rectangles together cover at most this share of "
+                               "the whole", gt=0, le=1)
+    min_empty_area: float = param(0.04, "and leave at least this much empty (two feet side by side on "
+                                  "one tread leave too little to be split)", unit="m^2", ge=0)
+    max_depth: int = param(4, "deepest split recursion", ge=0, le=16)
+    slab_thickness: float = param(0.1, "depth of non-horizontal boxes (backrests, walls) behind the "
+                                  "contact surface", unit="m", gt=0)
+    seat_links: tuple = param(SEAT_LINKS, "links that sit; a horizontal support touched only by them "
+                              "must be touched by both sides' hips or thighs (else a raised leg "
+                              "pausing, or a post under the pelvis)")
+    min_points: int = param(6, "smallest part a split may leave", ge=1)
+    merge_gap: float = param(0.02, "grown boxes at one height whose footprints come this close may "
+                             "merge", unit="m", ge=0)
+    merge_fill: float = param(0.85, "when together they fill at least this share of their union's "
+                              "minimum-area rectangle", ge=0, le=1)
+    travel_min: float = param(0.1, "a support stood on by one foot alone is aligned with the root's "
+                              "plan travel when the root moved at least this far (one climbs a tread "
+                              "facing its riser; a sole patch has the foot's splayed yaw)", unit="m",
+                              ge=0)
+    travel_smoothing: float = param(1.0, "the root's path is first averaged over this long, a gait "
+                                    "cycle, which cancels the sideways sway of each step", unit="s",
+                                    gt=0)
 
 
 def tangent_frame(points: np.ndarray, normal: np.ndarray) -> np.ndarray:

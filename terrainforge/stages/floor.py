@@ -14,25 +14,26 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.links import FEET, in_group
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay
 
 
 @dataclass(frozen=True)
 class FloorParams:
-    """band: contacts within this height (m) above the floor belong to it.
-    min_share: smallest share of the upward support contacts a level needs to be the floor.
-    bin_size: histogram bin (m) used to find the lowest populated level.
-    up_cos: a support counts as upward-facing when its normal's z exceeds this cosine.
-    stance_points / stance_band: a level a foot stood on holds at least stance_points upward foot
-        contacts within stance_band (m) of each other (one planted sole gives some tens of samples;
-        a few stray points are not a stance)."""
+    """How the floor height is found among the upward support contacts."""
 
-    band: float = 0.07
-    min_share: float = 0.1
-    bin_size: float = 0.01
-    up_cos: float = 0.8
-    stance_points: int = 8
-    stance_band: float = 0.02
+    band: float = param(0.07, "contacts within this height above the floor belong to it", unit="m",
+                        gt=0, le=1)
+    min_share: float = param(0.1, "smallest share of the upward support contacts a level needs to be "
+                             "the floor", gt=0, le=1)
+    bin_size: float = param(0.01, "histogram bin used to find the lowest populated level", unit="m",
+                            gt=0, le=0.5)
+    up_cos: float = param(0.8, "a support counts as upward-facing when its normal's z exceeds this "
+                          "cosine", ge=-1, le=1)
+    stance_points: int = param(8, "a level a foot stood on holds at least this many upward foot "
+                               "contacts (one planted sole gives some tens of samples; a few stray "
+                               "points are not a stance)", ge=1)
+    stance_band: float = param(0.02, "within this height of each other", unit="m", gt=0)
 
 
 def support_normals(contacts: Contacts) -> np.ndarray:

@@ -30,39 +30,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from terrainforge import paramspec
 from terrainforge.geometry import quat_to_matrix
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay
 
 
 @dataclass(frozen=True)
 class ObjectParams:
-    """attach_tol: largest drift (m) of a sample in the object's frame that still counts as held
-        (retargeted hands slip on the object by a centimetre or two); range (0, 0.2].
-    attach_window: seconds over which the object must travel while the sample holds still in its
-        frame; range (0, 5].
-    min_travel: object travel (m) within a window that counts as moving (well above mocap jitter
-        of a resting object, a few millimetres); range (0, 1].
-    reach_margin: added to the distance at which the hands touched the object (m): retargeted hands
-        float or sink 1-5 cm relative to the true surface; range [0, 0.2].
-    hand_links: link groups whose samples define the object's reach (they manipulate objects).
-    chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
+    """When contacts lie on a moving object (a carried box) rather than on terrain."""
 
-    attach_tol: float = 0.03
-    attach_window: float = 0.3
-    min_travel: float = 0.05
-    reach_margin: float = 0.05
-    hand_links: tuple = ("left_hand", "right_hand")
-    chunk: int = 256
+    attach_tol: float = param(0.03, "largest drift of a sample in the object's frame that still counts "
+                              "as held (retargeted hands slip on the object by a centimetre or two)",
+                              unit="m", gt=0, le=0.2)
+    attach_window: float = param(0.3, "time over which the object must travel while the sample holds "
+                                 "still in its frame", unit="s", gt=0, le=5)
+    min_travel: float = param(0.05, "object travel within a window that counts as moving (well above "
+                              "the few millimetres of mocap jitter of a resting object)", unit="m",
+                              gt=0, le=1)
+    reach_margin: float = param(0.05, "added to the distance at which the hands touched the object: "
+                                "retargeted hands float or sink 1-5 cm relative to the true surface",
+                                unit="m", ge=0, le=0.2)
+    hand_links: tuple = param(("left_hand", "right_hand"), "link groups whose samples define the "
+                              "object's reach (they manipulate objects)")
+    chunk: int = param(256, "samples processed at once (memory bound: T x chunk x 3 floats a few "
+                       "times)", ge=1)
 
     def __post_init__(self) -> None:
-        for name, lo, hi in (("attach_tol", 0.0, 0.2), ("attach_window", 0.0, 5.0), ("min_travel", 0.0, 1.0)):
-            value = getattr(self, name)
-            if not lo < value <= hi:
-                raise ValueError(f"ObjectParams.{name} = {value}: expected in ({lo}, {hi}]")
-        if not 0.0 <= self.reach_margin <= 0.2:
-            raise ValueError(f"ObjectParams.reach_margin = {self.reach_margin}: expected in [0, 0.2]")
-        if self.chunk < 1:
-            raise ValueError(f"ObjectParams.chunk = {self.chunk}: expected >= 1")
+        paramspec.check("objects", self)
 
 
 def to_object_frame(points: np.ndarray, object_pose: np.ndarray) -> np.ndarray:

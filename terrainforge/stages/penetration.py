@@ -20,35 +20,36 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.links import HANDS
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 
 
 @dataclass(frozen=True)
 class PenetrationParams:
-    """margin: depth (m) inside the robot that counts as penetration (retargeting error is cm-sized).
-    probe_depths: distances (m) beyond the contact surface probed for the implied solid.
-    probe_margin: the same tolerance for the probes.
-    column_step: upward-facing supports also probe their column down to the floor, every this (m),
-        up to column_depth (m) below the contact: a raised support under a foot is solid for a while.
-    thin_links / thin_depth: contacts of these links (hands on a table top, a forearm on a ledge)
-        imply only a thin solid: they are probed no deeper than thin_depth (m) and get no column,
-        since the robot may stand with its legs right under the table.
-    span_padding: seconds around a contact during which the robot is not tested against its point.
-    landing_window / landing_margin: in the landing_window seconds before a contact starts, the
-        contact's own link may lie up to landing_margin (m) beyond its point: a body that lands on a
-        seat sinks into it at the impact and rebounds before it comes to rest."""
+    """When a contact candidate lies inside the robot, or implies a solid the robot enters."""
 
-    margin: float = 0.01
-    probe_depths: tuple = (0.02, 0.05, 0.1, 0.15)
-    probe_margin: float = 0.005
-    column_step: float = 0.03
-    column_depth: float = 0.3
-    up_cos: float = 0.7
-    thin_links: tuple = HANDS
-    thin_depth: float = 0.04
-    span_padding: float = 0.1
-    landing_window: float = 0.5
-    landing_margin: float = 0.03
+    margin: float = param(0.01, "depth inside the robot that counts as penetration (retargeting error "
+                          "is cm-sized)", unit="m", ge=0)
+    probe_depths: tuple = param((0.02, 0.05, 0.1, 0.15), "distances beyond the contact surface probed "
+                                "for the implied solid", unit="m", gt=0)
+    probe_margin: float = param(0.005, "the same tolerance for the probes", unit="m", ge=0)
+    column_step: float = param(0.03, "upward-facing supports also probe their column down to the "
+                               "floor every this (a raised support under a foot is solid for a "
+                               "while)", unit="m", gt=0)
+    column_depth: float = param(0.3, "deepest column probe below the contact", unit="m", ge=0)
+    up_cos: float = param(0.7, "a support whose normal's z exceeds this cosine faces up and gets the "
+                          "column probes", ge=-1, le=1)
+    thin_links: tuple = param(HANDS, "contacts of these links (hands on a table top, a forearm on a "
+                              "ledge) imply only a thin solid and get no column: the robot may stand "
+                              "with its legs right under the table")
+    thin_depth: float = param(0.04, "deepest probe of a thin_links contact (a table top is a few cm "
+                              "thick)", unit="m", ge=0)
+    span_padding: float = param(0.1, "time around a contact during which the robot is not tested "
+                                "against its point", unit="s", ge=0)
+    landing_window: float = param(0.5, "in this time before a contact starts, its own link may lie up "
+                                  "to landing_margin beyond its point: a body that lands on a seat "
+                                  "sinks into it at the impact and rebounds", unit="s", ge=0)
+    landing_margin: float = param(0.03, "how far beyond its point, in landing_window", unit="m", ge=0)
 
 
 def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, padding: int,

@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from terrainforge.motion import Motion
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Replay
 
 # Body name -> contact link group. Bodies not listed (head, upper arms, small links) still count
@@ -40,22 +41,22 @@ EXTRA_VOLUMES: dict[str, tuple[tuple[tuple[float, float, float], tuple[float, fl
 
 @dataclass(frozen=True)
 class ReplayParams:
-    """spacing: mean distance between surface samples (m) on most links.
-    fine_spacing: the same on `fine_links`, whose contacts with supports are lines or small patches
-        on the capsule proxies (soles on treads; hips and thighs on a seat; palms on a table;
-        shins on a kneeling pad).
-    seed: seed of the sample placement (fixed so that runs are reproducible).
-    capped_links: links whose capsule end caps are sampled; elsewhere a cap is where one proxy of a
-        limb joins the next (inside the real limb), so only the cylinder side is sampled."""
+    """Where the surface samples lie on the robot's collision proxies."""
 
-    spacing: float = 0.03
-    fine_spacing: float = 0.012
-    fine_links: tuple = ("left_foot", "right_foot", "pelvis", "left_hip", "right_hip",
-                         "left_thigh", "right_thigh", "left_hand", "right_hand",
-                         "left_shin", "right_shin")
-    seed: int = 0
-    capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand", "left_hip", "right_hip",
-                           "left_shin", "right_shin")
+    spacing: float = param(0.03, "mean distance between surface samples on most links (a few per "
+                           "proxy width of 5-10 cm)", unit="m", gt=0, le=0.2)
+    fine_spacing: float = param(0.012, "the same on fine_links, whose contacts with supports are lines "
+                                "or small patches on the capsule proxies (soles on treads, hips and "
+                                "thighs on a seat, palms on a table, shins on a kneeling pad)",
+                                unit="m", gt=0, le=0.2)
+    fine_links: tuple = param(("left_foot", "right_foot", "pelvis", "left_hip", "right_hip",
+                               "left_thigh", "right_thigh", "left_hand", "right_hand",
+                               "left_shin", "right_shin"), "links sampled at fine_spacing")
+    seed: int = param(0, "seed of the sample placement (fixed so that runs are reproducible)", ge=0)
+    capped_links: tuple = param(("left_foot", "right_foot", "left_hand", "right_hand", "left_hip",
+                                 "right_hip", "left_shin", "right_shin"),
+                                "links whose capsule end caps are sampled; elsewhere a cap is where one "
+                                "proxy of a limb joins the next, inside the real limb")
 
 
 def capsule_surface_samples(radius: float, half_length: float, count: int,

@@ -20,6 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from terrainforge.geometry import box_signed_distance
+from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume, supported_share
 
 # (axis, side) of each face in the box frame; the first is the contact face (+z).
@@ -28,21 +29,20 @@ FACES = ((2, 1), (0, 1), (0, -1), (1, 1), (1, -1), (2, -1))
 
 @dataclass(frozen=True)
 class SettleParams:
-    """max_depth: deepest entry (m) of any robot proxy into a box that is left alone.
-    max_lower: furthest (m) the contact face (a support's top) may come down.
-    max_pull: furthest (m) any other face may come in.
-    segment_step: spacing (m) of the samples along each proxy's segment.
-    min_half_size: a box thinner than twice this (m) along any axis after settling is dropped.
-    min_supported: least share of the box's face contacts that must stay over its settled face
-        (`evidence.supported_share`); face_band: contacts within this (m) of the face count."""
+    """How each box's faces move in until no robot proxy enters it."""
 
-    max_depth: float = 0.005
-    max_lower: float = 0.03
-    max_pull: float = 0.06
-    segment_step: float = 0.01
-    min_half_size: float = 0.01
-    min_supported: float = 0.6
-    face_band: float = 0.015
+    max_depth: float = param(0.005, "deepest entry of any robot proxy into a box that is left alone",
+                             unit="m", ge=0)
+    max_lower: float = param(0.03, "furthest the contact face (a support's top) may come down (to a "
+                             "sunken back or sole)", unit="m", ge=0)
+    max_pull: float = param(0.06, "furthest any other face may come in", unit="m", ge=0)
+    segment_step: float = param(0.01, "spacing of the samples along each proxy's segment", unit="m",
+                                gt=0)
+    min_half_size: float = param(0.01, "a box thinner than twice this along any axis after settling is "
+                                 "dropped", unit="m", ge=0)
+    min_supported: float = param(0.6, "least share of the box's face contacts that must stay over its "
+                                 "settled face (`evidence.supported_share`)", ge=0, le=1)
+    face_band: float = param(0.015, "contacts within this of the face count", unit="m", ge=0)
 
 
 def proxy_samples(volume: RobotVolume, fit: BoxFit, reach: float, step: float):
