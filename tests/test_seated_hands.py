@@ -9,16 +9,16 @@ import pytest
 
 from constructed import (ELBOW, FPS, STAND_HEIGHT, carry_box, held_arms, hop_onto, rigid_motion, sit_at_end,
                          slide_while_seated)
-from terrainforge.contact import Contacts, ContactParams, detect_contacts
 from terrainforge.motion import Motion
-from terrainforge.hands import (HandsParams, arm_hangs, bears_weight, hands_at_tops, hanging_contacts,
-                                volume_without)
 from terrainforge.params import PipelineParams
-from terrainforge.penetration import RobotVolume
 from terrainforge.pipeline import annotate_replay
-from terrainforge.replay import replay
-from terrainforge.seated import (SeatedParams, feet_hull_excess, hull_excess, seat_contacts, seated_runs,
-                                 weightless)
+from terrainforge.stages.contact import ContactParams, detect_contacts
+from terrainforge.stages.evidence import Contacts, RobotVolume
+from terrainforge.stages.hands import (HandsParams, arm_hangs, bears_weight, hands_at_tops, hanging_contacts,
+                                   volume_without)
+from terrainforge.stages.replay import replay
+from terrainforge.stages.seated import (SeatedParams, feet_hull_excess, hull_excess, seat_contacts, seated_runs,
+                                    weightless)
 
 
 def contact_of(rep, link: str, first: int, last: int, position=(0.0, 0.0, 0.0)) -> Contacts:

@@ -25,11 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from terrainforge.contact import Contacts
 from terrainforge.links import HANDS, SUPPORT_LINKS, in_group
 from terrainforge.paramspec import param
-from terrainforge.penetration import RobotVolume
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 
 
 @dataclass(frozen=True)

@@ -36,10 +36,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
-from terrainforge.contact import Contacts
 from terrainforge.links import FEET, SEAT_LINKS, in_group
 from terrainforge.paramspec import param
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Contacts, Replay
 
 DIRECTIONS = 32     # plan directions of the support-function test of the feet's hull (error < 0.5 %)
 
