@@ -114,11 +114,18 @@ def hands_at_tops(replay: Replay, supports: Contacts, params: HandsParams = Hand
     first = np.maximum(supports.first_frame[body] - pad, 0)
     last = np.minimum(supports.last_frame[body] + pad, T - 1)
     tree = cKDTree(rest[:, :2])
+    active = np.zeros(T + 1, int)                       # frames some body contact's window covers
+    np.add.at(active, first, 1)
+    np.add.at(active, last + 1, -1)
+    active = np.cumsum(active)[:T] > 0
     for g in arms:
         low = np.minimum(replay.seg_a[:, g, 2], replay.seg_b[:, g, 2]) - replay.radius[g]    # (T,)
         high = np.maximum(replay.seg_a[:, g, 2], replay.seg_b[:, g, 2]) + replay.radius[g]
-        plan = _centre(replay, g)[:, :2]
-        for t, near in enumerate(tree.query_ball_point(plan, params.top_reach)):
+        # only frames where the proxy spans some contact's height can hold a hand at a top
+        frames = np.flatnonzero(active & (high >= rest[:, 2].min() - params.top_depth)
+                                & (low <= rest[:, 2].max() + params.top_rise))
+        plan = _centre(replay, g)[frames, :2]
+        for t, near in zip(frames, tree.query_ball_point(plan, params.top_reach)):
             if not near:
                 continue
             near = np.asarray(near)
