@@ -170,8 +170,8 @@ def contact_onsets(vel: np.ndarray, acc, nrm: np.ndarray, fps: float,
 
 def beyond_jitter(raw: np.ndarray, smooth: np.ndarray, rel_vel: np.ndarray, nrm: np.ndarray,
                   fps: float, params: ContactParams) -> np.ndarray:
-    """(T, K) bool: within the trailing `decel_window` the sample's normal velocity relative to its
-    carrier (rel_vel (T, K, 3), outward normals nrm) fell by more than the clip's own jitter can
+    """(T, K) bool: within the trailing `decel_window` the sample's normal velocity relative to the
+    body (rel_vel (T, K, 3), outward normals nrm) fell by more than the clip's own jitter can
     make it fall. A carried link held still (an arm holding a box, a pose) only jitters, and its
     filtered velocity then swings by noise alone; a hand that stops on something stops from a real
     approach. The bound: the noise level along the normal, from the sample's residual
@@ -432,10 +432,10 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
                 decel = (params.carried_decel, params.carrier_decel)
         start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
         if carried:
-            carrier = carrier_of.get(link, -1)
-            carrier_vel = root_vel.astype(np.float32) if carrier < 0 or carrier == g else \
-                carried_acceleration(smooth, smooth_pose[:, carrier], vel_pose[:, carrier]).astype(np.float32)
-            start_ok &= beyond_jitter(_at(raw_pose[:, g], local, True), smooth, vel - carrier_vel, nrm, fps, params)
+            # relative to the root's translation, the impact test's first measure: a hand placed on
+            # a box the body leans onto moves little relative to the torso that carries it
+            start_ok &= beyond_jitter(_at(raw_pose[:, g], local, True), smooth,
+                                      vel - root_vel.astype(np.float32), nrm, fps, params)
         start_ok &= ~inside_ankle(replay, g, local, replay.link_names[link], params)[None, :]
         first = _at(raw_pose[:1, g], local, True)[0]
         supporting = first[:, 2] < lowest + params.initial_band
