@@ -53,6 +53,8 @@ class HandsParams:
                                "side prefix (its end away from the elbow is the shoulder)")
     elbow_geom: str = param("_elbow_yaw_collision", "suffix of the elbow proxy after the side prefix")
     hand_geom: str = param("_hand_collision", "suffix of the hand proxy after the side prefix")
+    chunk: int = param(256, "frames tested at once (memory: chunk x arm proxies x contacts of a span)",
+                       gt=0, le=100000)
 
 
 def _centre(replay: Replay, g: int) -> np.ndarray:
@@ -113,25 +115,22 @@ def hands_at_tops(replay: Replay, supports: Contacts, params: HandsParams = Hand
     rest = supports.rest[body]
     first = np.maximum(supports.first_frame[body] - pad, 0)
     last = np.minimum(supports.last_frame[body] + pad, T - 1)
-    tree = cKDTree(rest[:, :2])
-    active = np.zeros(T + 1, int)                       # frames some body contact's window covers
-    np.add.at(active, first, 1)
-    np.add.at(active, last + 1, -1)
-    active = np.cumsum(active)[:T] > 0
-    for g in arms:
-        low = np.minimum(replay.seg_a[:, g, 2], replay.seg_b[:, g, 2]) - replay.radius[g]    # (T,)
-        high = np.maximum(replay.seg_a[:, g, 2], replay.seg_b[:, g, 2]) + replay.radius[g]
-        # only frames where the proxy spans some contact's height can hold a hand at a top
-        frames = np.flatnonzero(active & (high >= rest[:, 2].min() - params.top_depth)
-                                & (low <= rest[:, 2].max() + params.top_rise))
-        plan = _centre(replay, g)[frames, :2]
-        for t, near in zip(frames, tree.query_ball_point(plan, params.top_reach)):
-            if not near:
-                continue
-            near = np.asarray(near)
-            level = rest[near, 2]
-            out[t, g] = bool(np.any((first[near] <= t) & (last[near] >= t)
-                                    & (high[t] >= level - params.top_depth) & (low[t] <= level + params.top_rise)))
+    low = np.minimum(replay.seg_a[:, arms, 2], replay.seg_b[:, arms, 2]) - replay.radius[arms]    # (T, A)
+    high = np.maximum(replay.seg_a[:, arms, 2], replay.seg_b[:, arms, 2]) + replay.radius[arms]
+    plan = 0.5 * (replay.seg_a[:, arms, :2] + replay.seg_b[:, arms, :2])                          # (T, A, 2)
+    hit = np.zeros((T, len(arms)), bool)
+    # contacts of one span (a stance's sole, a seated run's seat) are tested together over its frames
+    spans, group = np.unique(np.column_stack([first, last]), axis=0, return_inverse=True)
+    for i, (a, b) in enumerate(spans):
+        rows = np.flatnonzero(group.reshape(-1) == i)
+        xy, level = rest[rows, :2], rest[rows, 2]                                                # (R, 2), (R,)
+        for start in range(a, b + 1, params.chunk):
+            t = slice(start, min(b + 1, start + params.chunk))
+            d2 = ((plan[t, :, None, :] - xy[None, None]) ** 2).sum(axis=-1)                         # (F, A, R)
+            at = (d2 <= params.top_reach ** 2) & (high[t, :, None] >= level - params.top_depth) \
+                & (low[t, :, None] <= level + params.top_rise)
+            hit[t] |= at.any(axis=-1)
+    out[:, arms] = hit
     return out
 
 
