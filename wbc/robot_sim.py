@@ -135,10 +135,14 @@ def build_spec(robot: str | Path | None = None, num_box_slots: int = 8,
     spec = mujoco.MjSpec.from_file(str(resolve_robot_path(robot)))
     # Solver as mjlab's G1 tracking task sets it: 200 Hz, implicit-in-velocity integration of the
     # PD damping (explicit Euler takes kd * dt / I ~ 1.1-1.3 on the light ankle and wrist joints,
-    # at the edge of ringing), pyramidal cones, 10 solver / 20 line-search iterations.
+    # at the edge of ringing), 10 solver / 20 line-search iterations; but elliptic friction cones:
+    # a pyramid's facets bound the tangential force by mu * (|f_x| + |f_y|) per edge pair and
+    # couple it to the normal force, so at the low end of the randomized friction (0.3) a standing
+    # foot's contacts alternate between sticking and slipping every few steps (ankle acc^2 median
+    # ~1e4 under PD at the default pose, 4-5 with elliptic cones, the same as at friction 1.0).
     spec.option.timestep = 0.005
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    spec.option.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.iterations = 10
     spec.option.ls_iterations = 20
     # The box slots move per episode, but the world body's midphase BVH is built at compile time

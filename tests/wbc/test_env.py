@@ -16,7 +16,7 @@ from wbc.env import TrackingEnv
 from wbc.config import REWARDS
 from wbc.layout import PROP, REF_FRAME
 from wbc.rewards import compute_rewards
-from wbc.robot_sim import build_scene, default_joint_pose, lowest_collision_z, set_boxes
+from wbc.robot_sim import build_scene, default_joint_pose, lift_out_of_contact, lowest_collision_z, set_boxes
 
 QUIET = EnvConfig(randomize=False, reset_pos_noise=0.0, reset_yaw_noise=0.0, reset_joint_noise=0.0,
                   fall_prob=0.0)
@@ -192,13 +192,56 @@ def test_mask_zeroes_root_translation_and_noise_is_bounded(lib):
 
 
 def test_scene_uses_mjlab_solver_settings():
-    """mjlab's G1 tracking task: 200 Hz, implicitfast (PD damping implicit in velocity), pyramidal
-    cones, 10 solver and 20 line-search iterations."""
+    """mjlab's G1 tracking task: 200 Hz, implicitfast (PD damping implicit in velocity), 10 solver
+    and 20 line-search iterations; elliptic cones (next test)."""
     opt = build_scene().model.opt
     assert opt.timestep == 0.005
     assert opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
-    assert opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL
+    assert opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC
     assert (opt.iterations, opt.ls_iterations) == (10, 20)
+
+
+def _standing_ankle_acc_sq(friction: float, steps: int = 40) -> tuple[np.ndarray, np.ndarray]:
+    """A robot released at the default pose with its soles on the floor, PD targets held at that
+    pose, the contacts set as the randomization sets them (`friction` on every collision geom,
+    the lowest contact damping ratio, as `wbc.randomization.randomize_model` writes them). Returns, per control step, the ankle joint acceleration
+    squared (the `ankle_joint_acc` reward term, rad^2/s^4) and the root height (m)."""
+    from wbc.rewards import ANKLE_JOINTS
+    cfg = EnvConfig()
+    layout = build_scene()
+    model = layout.model
+    geoms = np.concatenate([layout.robot_collision_geoms, [layout.floor_geom], layout.box_geoms])
+    model.geom_friction[geoms, 0] = friction
+    model.geom_solref[geoms] = [0.02, cfg.contact_min_damping_ratio]
+    data = mujoco.MjData(model)
+    pose = default_joint_pose(cfg.default_pose)
+    data.qpos[2], data.qpos[3] = 0.7, 1.0
+    data.qpos[layout.joint_qpos] = pose
+    lift_out_of_contact(model, data, layout.robot_geom_mask)
+    data.ctrl[layout.actuator_of_joint] = pose
+    acc, z = np.empty(steps), np.empty(steps)
+    for t in range(steps):
+        for _ in range(cfg.decimation):
+            mujoco.mj_step(model, data)
+        a = data.qacc[layout.joint_dof[ANKLE_JOINTS]]
+        acc[t], z[t] = a @ a, data.qpos[2]
+    return acc, z
+
+
+def test_a_standing_foot_does_not_stick_slip_on_low_friction():
+    """At the lowest randomized friction a foot standing still must not ring: with pyramidal cones
+    its contacts alternated between sticking and slipping (ankle acc^2 median ~1e4 over the
+    standing steps, 1e5+ on one step in ten); elliptic cones give 4-5, as friction 1.0 does. PD alone
+    does not hold the robot up for long (it tips forward after ~0.9 s), so the steps compared are
+    those after the landing transient (0.1 s) while the pelvis is still up."""
+    low = EnvConfig().friction_dynamic[0]
+    acc, z = _standing_ankle_acc_sq(low)
+    assert (z[:40] > 0.70).all(), "the robot must still be standing over the compared steps"
+    standing = acc[5:40]
+    assert np.median(standing) < 100.0, np.median(standing)
+    assert np.percentile(standing, 90) < 1000.0, np.percentile(standing, 90)
+    high, _ = _standing_ankle_acc_sq(1.0)
+    assert np.median(standing) < 10 * max(np.median(high[5:40]), 1.0)
 
 
 def test_every_episode_end_names_its_cause(lib):
