@@ -197,11 +197,13 @@ def export(
     out: str = typer.Option("policy.onnx", "--out", help="ONNX file to write."),
     r_safe: float = typer.Option(3.0, "--r-safe", help="Command-filter radius baked into the graph."),
     no_filter: bool = typer.Option(False, "--no-filter", help="Export without the command filter."),
+    weights: str = typer.Option("float32", "--weights",
+                                help="float32 | int8 (MatMul/Gemm weights quantized: about half the step time at batch 1)."),
 ):
-    """Export the deployed single-step policy (KV cache, filter) to ONNX."""
+    """Export the deployed single-step policy (KV cache, filter; or an MLP run's) to ONNX."""
     from wbc.export_onnx import ExportError, export_checkpoint
     try:
-        path = export_checkpoint(checkpoint, out, r_safe, not no_filter)
+        path = export_checkpoint(checkpoint, out, r_safe, not no_filter, weights)
     except (ExportError, ValueError) as error:
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from wbc.model import BehaviorWorldModel, command_filter, rotary
+from wbc.model import BehaviorWorldModel, command_filter, rotary_tables
 from wbc.layout import REF_FRAME
 
 FRAME = REF_FRAME.size
@@ -35,8 +35,17 @@ DEFAULT_RADIUS = 3.0
 
 #: names of the step's inputs and outputs (the ONNX graph's, in this order)
 STATE_NAMES = ("k_cache", "v_cache", "slot_pos", "pos", "gmm_logits", "gmm_mean", "gmm_log_sigma")
-INPUT_NAMES = ("prop", "prev_action", "ref", "reset") + STATE_NAMES
-OUTPUT_NAMES = ("action",) + tuple(f"{n}_out" for n in STATE_NAMES) + ("retracted", "mahalanobis_sq")
+
+
+def io_names(state_names=STATE_NAMES) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(inputs, outputs) of a step carrying `state_names`: the observation and ``reset``, then
+    the state; the action, the state again with an ``_out`` suffix, the filter's two outputs."""
+    state_names = tuple(state_names)
+    return (("prop", "prev_action", "ref", "reset") + state_names,
+            ("action",) + tuple(f"{n}_out" for n in state_names) + ("retracted", "mahalanobis_sq"))
+
+
+INPUT_NAMES, OUTPUT_NAMES = io_names()
 
 
 def deployment_ref_mask(num_frames: int = 10) -> np.ndarray:
@@ -63,6 +72,11 @@ class DeploymentStep(nn.Module):
         self.cfg = model.cfg
         self.radius, self.filter_commands = float(radius), bool(filter_commands)
         self.register_buffer("ref_mask", torch.from_numpy(deployment_ref_mask(self.cfg.ref_dim // FRAME)))
+        half = self.cfg.width // self.cfg.num_heads // 2
+        turn = torch.zeros(2 * half, 2 * half)
+        turn[half:, :half] = -torch.eye(half)          # first half of the output: -x2
+        turn[:half, half:] = torch.eye(half)           # second half: x1
+        self.register_buffer("half_turn", turn)
 
     def initial_state(self, num_envs: int) -> tuple[torch.Tensor, ...]:
         c = self.cfg
@@ -86,24 +100,33 @@ class DeploymentStep(nn.Module):
         else:
             m2, retracted = torch.zeros_like(z[:, 0]), torch.zeros_like(first)
         h = m.input(torch.cat([prop_n, prev_action, z], dim=-1))
-        n, heads, hd, w = h.shape[0], c.num_heads, c.width // c.num_heads, c.window
+        heads, hd, w = c.num_heads, c.width // c.num_heads, c.window
         onehot = torch.arange(w)[None, :] == torch.remainder(pos, w)[:, None]          # (N, W)
         slot_pos = torch.where(onehot, pos[:, None], slot_pos)
-        valid = slot_pos >= 0
         p = pos[:, None]
+        # What every layer shares is computed once (the rotary angles, the slot masks), and
+        # shapes are written with -1 rather than the batch size: at batch 1 the graph's time is
+        # mostly its small operators, not its weights (docs/wbc-eval.md, Inference latency).
+        # Rotary embedding (`wbc.model.rotary`, rotate-half) of queries and keys together:
+        # x * [cos, cos] + (x @ half_turn) * [sin, sin], where x @ half_turn = [-x2, x1] exactly
+        # (one signed 1 per column), so the result is the training model's to the last bit.
+        cos, sin = rotary_tables(p, hd, c.rope_base, h.dtype)                              # (N, 1, 1, D/2)
+        cos2, sin2 = torch.cat([cos, cos], -1)[:, None], torch.cat([sin, sin], -1)[:, None]
+        sel = onehot[:, None, :, None]
+        invalid = (slot_pos < 0)[:, None, :]
         new_k, new_v = [], []
         for i, block in enumerate(m.blocks):
             x = block.ln1(h)
-            qkv = block.attn.qkv(x).view(n, 1, 3, heads, hd).permute(2, 0, 3, 1, 4)
-            q, k, v = qkv[0], qkv[1], qkv[2]                                               # (N, H, 1, D)
-            q, k = rotary(q, p, c.rope_base), rotary(k, p, c.rope_base)
-            sel = onehot[:, None, :, None]
+            qkv = block.attn.qkv(x).view(-1, 3, heads, 1, hd)                                # (N, 3, H, 1, D)
+            qk = qkv[:, :2]
+            qk = qk * cos2 + torch.matmul(qk, self.half_turn) * sin2
+            q, k, v = qk[:, 0], qk[:, 1], qkv[:, 2]                                         # (N, H, 1, D)
             ki = torch.where(sel, k, k_cache[i])                                           # (N, H, W, D)
             vi = torch.where(sel, v, v_cache[i])
             scores = (q * ki).sum(-1) / math.sqrt(hd)                                      # (N, H, W)
-            scores = scores.masked_fill(~valid[:, None, :], float("-inf"))
+            scores = scores.masked_fill(invalid, float("-inf"))
             y = (torch.softmax(scores, dim=-1)[..., None] * vi).sum(-2)                   # (N, H, D)
-            h = h + block.attn.out(y.reshape(n, c.width))
+            h = h + block.attn.out(y.reshape(-1, c.width))
             h = h + block.ffn(block.ln2(h))
             new_k.append(ki)
             new_v.append(vi)
@@ -125,13 +148,18 @@ class DeployedPolicy:
     `retracted_steps` (N,) those it retracted; `last_retracted`, `last_mahalanobis_sq` (N,).
     """
 
-    def __init__(self, step=None, session=None, num_envs: int = 1, initial_state=None):
+    def __init__(self, step=None, session=None, num_envs: int = 1, initial_state=None, state_names=None):
         if (step is None) == (session is None):
             raise ValueError("pass exactly one of step (DeploymentStep) or session (onnxruntime)")
         self.step, self.session = step, session
         self._initial_state = initial_state or step.initial_state
         # an MLP step (wbc.mlp_policy.MLPDeploymentStep) carries only the episode position
-        self.state_names = getattr(step, "state_names", STATE_NAMES)
+        self.state_names = tuple(state_names or getattr(step, "state_names", STATE_NAMES))
+        self.has_filter = self.state_names == STATE_NAMES
+        self.input_names, self.output_names = io_names(self.state_names)
+        if session is not None:
+            # the exporter drops inputs the graph does not read (the GMM state without the filter)
+            self._fed = {i.name for i in session.get_inputs()}
         self.reset(num_envs=num_envs)
 
     @classmethod
@@ -145,9 +173,11 @@ class DeployedPolicy:
 
     @classmethod
     def from_onnx(cls, path, num_envs: int = 1, threads: int = 1) -> "DeployedPolicy":
-        from wbc.export_onnx import initial_state_from_metadata, onnx_session
+        """From a `wbc export` file (either model type, float32 or int8 weights)."""
+        from wbc.export_onnx import initial_state_from_metadata, onnx_session, state_names
         session = onnx_session(path, threads)
-        return cls(session=session, num_envs=num_envs, initial_state=initial_state_from_metadata(session))
+        return cls(session=session, num_envs=num_envs, initial_state=initial_state_from_metadata(session),
+                   state_names=state_names(session))
 
     def reset(self, envs=None, num_envs: int | None = None) -> None:
         """`reset(num_envs=N)`: N fresh envs; `reset(mask)`: those envs restart at the next step."""
@@ -167,12 +197,13 @@ class DeployedPolicy:
         inputs = [np.asarray(prop, np.float32), np.asarray(prev_action, np.float32),
                   np.asarray(ref, np.float32), self.pending_reset.copy()] + list(self.state)
         if self.session is not None:
-            outs = self.session.run(list(OUTPUT_NAMES), dict(zip(INPUT_NAMES, inputs)))
+            feed = {k: v for k, v in zip(self.input_names, inputs) if k in self._fed}
+            outs = self.session.run(list(self.output_names), feed)
         else:
             with torch.no_grad():
                 outs = [o.numpy() for o in self.step(*(torch.from_numpy(np.ascontiguousarray(x)) for x in inputs))]
         judged = ~self.pending_reset & (np.asarray(self.state[self.state_names.index("pos")]) > 0)
-        if self.state_names is not STATE_NAMES:
+        if not self.has_filter:
             judged[:] = False                      # no command filter to judge
         self.state = tuple(outs[1:1 + len(self.state_names)])
         self.last_retracted = np.asarray(outs[-2], bool)

@@ -4,12 +4,19 @@ The graph holds the observation mask, the encoder, the command filter and the Tr
 with its KV cache as explicit inputs and outputs (a ring buffer of `window` frames per layer, see
 `wbc.deploy`). The caller feeds the state outputs back as the next step's inputs and sets
 ``reset`` on the first step of an episode. Metadata (`metadata_props`, JSON values): joint names,
-PD gains, default pose, action scale, observation layout, cache shapes, filter radius.
+PD gains, default pose, action scale, observation layout, cache shapes, filter radius, model type
+and weight format. An MLP checkpoint (`wbc train --model mlp`) exports its
+`wbc.mlp_policy.MLPDeploymentStep` the same way: its only state is the episode position.
+
+``weights="int8"`` stores every MatMul/Gemm weight as int8 (onnxruntime dynamic quantization:
+per-tensor weight scales, activations quantized per step to uint8 inside the graph), a quarter of
+the bytes a batch-1 step reads; see `quantize_weights` and docs/wbc-eval.md for its accuracy.
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -17,10 +24,12 @@ import numpy as np
 import torch
 
 from wbc.data import DT
-from wbc.deploy import INPUT_NAMES, OUTPUT_NAMES, DeploymentStep, deployment_ref_mask
+from wbc.deploy import STATE_NAMES, DeploymentStep, deployment_ref_mask, io_names
 from wbc.layout import PROP, REF_FRAME, Layout
 
 OPSET = 17
+#: `wbc export --weights` choices
+WEIGHT_FORMATS = ("float32", "int8")
 INSTALL_HINT = "ONNX export needs onnx and onnxruntime (dependencies of terrainforge): pip install -e ."
 
 
@@ -62,12 +71,14 @@ def _joint_names() -> list[str]:
     return list(G1_JOINT_NAMES)
 
 
-def metadata(step: DeploymentStep, env_cfg=None) -> dict[str, str]:
+def metadata(step, env_cfg=None, weights: str = "float32") -> dict[str, str]:
+    """The export's metadata for `step` (`DeploymentStep` or `MLPDeploymentStep`), JSON values."""
     from wbc.config import EnvConfig
     from wbc.robot_sim import default_joint_pose, pd_gains
     cfg, env_cfg = step.cfg, env_cfg or EnvConfig()
     g = pd_gains()
-    hd = cfg.width // cfg.num_heads
+    names = tuple(getattr(step, "state_names", STATE_NAMES))
+    inputs, outputs = io_names(names)
     meta = {
         "joint_names": _joint_names(),
         "kp": g["kp"].tolist(), "kd": g["kd"].tolist(), "effort_limit": g["effort"].tolist(),
@@ -75,12 +86,15 @@ def metadata(step: DeploymentStep, env_cfg=None) -> dict[str, str]:
         "default_pose": default_joint_pose(env_cfg.default_pose).tolist(),
         "control_hz": round(1.0 / DT), "observation_layout": observation_layout(cfg),
         "ref_mask": deployment_ref_mask(cfg.ref_dim // REF_FRAME.size).tolist(),
-        "kv_cache_shape": ["layers", "batch", "heads", "window", "head_dim"],
-        "layers": cfg.num_layers, "heads": cfg.num_heads, "head_dim": hd, "window": cfg.window,
-        "gmm_components": cfg.gmm_components, "latent_dim": cfg.latent_dim,
-        "filter_radius": step.radius, "filter_commands": step.filter_commands,
-        "inputs": list(INPUT_NAMES), "outputs": list(OUTPUT_NAMES),
+        "model_type": "bwm" if names == STATE_NAMES else "mlp", "weights": weights,
+        "state_names": list(names), "inputs": list(inputs), "outputs": list(outputs),
     }
+    if names == STATE_NAMES:
+        meta.update({
+            "kv_cache_shape": ["layers", "batch", "heads", "window", "head_dim"],
+            "layers": cfg.num_layers, "heads": cfg.num_heads, "head_dim": cfg.width // cfg.num_heads,
+            "window": cfg.window, "gmm_components": cfg.gmm_components, "latent_dim": cfg.latent_dim,
+            "filter_radius": step.radius, "filter_commands": step.filter_commands})
     return {k: json.dumps(v) for k, v in meta.items()}
 
 
@@ -92,30 +106,72 @@ def _require():
         raise ExportError(f"{INSTALL_HINT} ({error})") from error
 
 
-def export_onnx(step: DeploymentStep, path: str | Path, env_cfg=None) -> Path:
-    """Write `step` as ONNX (batch dimension dynamic) with its metadata; returns the path."""
+def export_onnx(step, path: str | Path, env_cfg=None, weights: str = "float32") -> Path:
+    """Write `step` (`DeploymentStep` or `MLPDeploymentStep`) as ONNX (batch dimension dynamic)
+    with its metadata, its weights as `weights` (`WEIGHT_FORMATS`); returns the path."""
+    if weights not in WEIGHT_FORMATS:
+        raise ExportError(f"weights must be one of {', '.join(WEIGHT_FORMATS)}, not {weights!r}")
     _require()
     import onnx
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     n = 2
+    inputs, outputs = io_names(getattr(step, "state_names", STATE_NAMES))
     args = (torch.zeros(n, step.cfg.prop_dim), torch.zeros(n, step.cfg.action_dim),
-            torch.zeros(n, step.cfg.ref_dim), torch.ones(n, dtype=torch.bool)) + step.initial_state(n)
+            torch.zeros(n, step.cfg.ref_dim), torch.ones(n, dtype=torch.bool)) + tuple(step.initial_state(n))
     batch_axis = {"k_cache": 1, "v_cache": 1, "k_cache_out": 1, "v_cache_out": 1}
-    dynamic = {name: {batch_axis.get(name, 0): "batch"} for name in INPUT_NAMES + OUTPUT_NAMES}
-    # The TorchScript exporter: the torch.export-based one needs onnxscript as a further
-    # dependency; this graph has no data-dependent control flow, so tracing captures it whole.
-    with torch.no_grad(), warnings.catch_warnings():
-        warnings.simplefilter("ignore")      # its deprecation note and tracer notes on fixed shapes
-        torch.onnx.export(step, args, str(path), input_names=list(INPUT_NAMES),
-                          output_names=list(OUTPUT_NAMES), dynamic_axes=dynamic,
-                          opset_version=OPSET, dynamo=False)
-    proto = onnx.load(str(path))
-    for key, value in metadata(step, env_cfg).items():
+    dynamic = {name: {batch_axis.get(name, 0): "batch"} for name in inputs + outputs}
+    with tempfile.TemporaryDirectory() as tmp:
+        graph = Path(tmp) / "float32.onnx"
+        # The TorchScript exporter: the torch.export-based one needs onnxscript as a further
+        # dependency; this graph has no data-dependent control flow, so tracing captures it whole.
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore")      # its deprecation note and tracer notes on fixed shapes
+            torch.onnx.export(step, args, str(graph), input_names=list(inputs),
+                              output_names=list(outputs), dynamic_axes=dynamic,
+                              opset_version=OPSET, dynamo=False)
+        if weights == "int8":
+            quantize_weights(graph, Path(tmp) / "int8.onnx")
+            graph = Path(tmp) / "int8.onnx"
+        proto = onnx.load(str(graph))
+    # only our keys: the quantizer's own (onnx.infer, onnx.quantize) are not JSON
+    del proto.metadata_props[:]
+    for key, value in metadata(step, env_cfg, weights).items():
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
     onnx.save(proto, str(path))
     return path
+
+
+def quantize_weights(src: Path, dst: Path) -> None:
+    """int8 MatMul/Gemm weights by onnxruntime's dynamic quantization (`MatMulInteger` with the
+    activation quantized to uint8 per tensor and step, `DynamicQuantizeLinear`).
+
+    Weights use 7 of their 8 bits (``reduce_range``): x86 CPUs without VNNI (AVX2, e.g. this
+    project's test machine) multiply uint8 activations by int8 weights with an instruction that
+    adds each pair of products into an int16 with saturation; 255 * 127 * 2 overflows it and
+    the actions then differ from float32's by as much as the actions themselves, while
+    255 * 63 * 2 = 32130 fits. The export cannot know the robot computer's CPU, so it always
+    takes the range that is exact on both kinds of CPU."""
+    import logging
+
+    import onnx
+    from onnx import numpy_helper
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+    model = onnx.load(str(src))
+    const = {i.name: i for i in model.graph.initializer}
+    # A constant of signed ones and zeros (the rotary half turn, `DeploymentStep.half_turn`) is
+    # exact and cheap in float32; quantizing it would only add the activation's rounding.
+    exact = [n.name for n in model.graph.node if n.op_type in ("MatMul", "Gemm") and n.input[1] in const
+             and np.isin(numpy_helper.to_array(const[n.input[1]]), (-1.0, 0.0, 1.0)).all()]
+    # its advice to run shape-inference pre-processing first: the graph quantizes without it
+    quiet = logging.getLogger().level
+    logging.getLogger().setLevel(logging.ERROR)
+    try:
+        quantize_dynamic(str(src), str(dst), op_types_to_quantize=["MatMul", "Gemm"],
+                         weight_type=QuantType.QInt8, reduce_range=True, nodes_to_exclude=exact)
+    finally:
+        logging.getLogger().setLevel(quiet)
 
 
 def onnx_session(path: str | Path, threads: int = 1):
@@ -132,11 +188,18 @@ def read_metadata(session) -> dict:
     return {k: json.loads(v) for k, v in session.get_modelmeta().custom_metadata_map.items()}
 
 
+def state_names(session) -> tuple[str, ...]:
+    """The state an exported step carries (exports without the key are BWM steps)."""
+    return tuple(read_metadata(session).get("state_names", STATE_NAMES))
+
+
 def initial_state_from_metadata(session):
-    """`DeploymentStep.initial_state` rebuilt from an exported model's metadata."""
+    """`DeploymentStep.initial_state` (or the MLP step's) rebuilt from an exported model's metadata."""
     meta = read_metadata(session)
 
     def initial(n: int):
+        if tuple(meta.get("state_names", STATE_NAMES)) != STATE_NAMES:
+            return (np.zeros(n, np.int64),)                      # the MLP step: the episode position
         kv = (meta["layers"], n, meta["heads"], meta["window"], meta["head_dim"])
         k, d = meta["gmm_components"], meta["latent_dim"]
         return (np.zeros(kv, np.float32), np.zeros(kv, np.float32),
@@ -146,14 +209,17 @@ def initial_state_from_metadata(session):
 
 
 def export_checkpoint(checkpoint: str | Path, out: str | Path, radius: float = 3.0,
-                      filter_commands: bool = True) -> Path:
-    """`wbc export`: load a checkpoint, export its deployment step, check it runs in onnxruntime."""
-    from wbc.train import TrainError, load_policy
+                      filter_commands: bool = True, weights: str = "float32") -> Path:
+    """`wbc export`: load a checkpoint (BWM or MLP), export its deployment step with `weights`,
+    check it runs in onnxruntime. An MLP has no command filter: `radius` does not apply."""
+    from wbc.mlp_policy import MLPDeploymentStep, is_world_model
+    from wbc.train import TrainError, load_model
     _require()
     try:
-        model = load_policy(checkpoint).model
+        model = load_model(checkpoint)
     except TrainError as error:
         raise ExportError(str(error)) from error
-    path = export_onnx(DeploymentStep(model, radius, filter_commands), out)
+    step = DeploymentStep(model, radius, filter_commands) if is_world_model(model) else MLPDeploymentStep(model)
+    path = export_onnx(step, out, weights=weights)
     onnx_session(path)                        # fail here, not on the robot, if it does not load
     return path

@@ -17,14 +17,17 @@ def one_torch_thread():
 
 @pytest.fixture
 def tiny_checkpoint():
-    """Write a checkpoint of an untrained tiny-preset model into a run folder (what load_policy reads)."""
-    def write(run_dir):
+    """Write a checkpoint of an untrained tiny-preset model (`model_type` "bwm" or "mlp") into a
+    run folder (what load_model / load_policy read)."""
+    def write(run_dir, model_type="bwm"):
+        from dataclasses import replace
+
         from wbc.config import preset
-        from wbc.model import BehaviorWorldModel
+        from wbc.mlp_policy import build_model
         torch.manual_seed(0)
-        cfg = preset("tiny")
+        cfg = replace(preset("tiny"), model_type=model_type)
         run_dir.mkdir(parents=True, exist_ok=True)
-        torch.save({"config": cfg.to_dict(), "model": BehaviorWorldModel(cfg.model).state_dict()},
+        torch.save({"config": cfg.to_dict(), "model": build_model(model_type, cfg.model).state_dict()},
                    run_dir / "checkpoint.pt")
         return run_dir
     return write
