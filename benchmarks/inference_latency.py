@@ -57,12 +57,12 @@ class WeightsAlone:
         import onnx
         from onnx import TensorProto, helper, numpy_helper
 
-        from wbc.export_onnx import onnx_session, quantize_weights
+        from wbc.export_onnx import is_signed_permutation, onnx_session, quantize_weights
         model = onnx.load(str(exported))
         init = {i.name: i for i in model.graph.initializer}
         weights = []
         for node in model.graph.node:
-            if node.op_type not in ("MatMul", "Gemm") or node.input[1] not in init:
+            if node.op_type not in ("MatMul", "Gemm") or node.input[1] not in init or is_signed_permutation(node, init):
                 continue
             w = numpy_helper.to_array(init[node.input[1]])
             trans_b = any(a.name == "transB" and a.i for a in node.attribute)
@@ -72,7 +72,7 @@ class WeightsAlone:
             inputs.append(helper.make_tensor_value_info(f"x{k}", TensorProto.FLOAT, [1, w.shape[0]]))
             outputs.append(helper.make_tensor_value_info(f"y{k}", TensorProto.FLOAT, [1, w.shape[1]]))
             inits.append(numpy_helper.from_array(w, f"w{k}"))
-            nodes.append(helper.make_node("MatMul", [f"x{k}", f"w{k}"], [f"y{k}"]))
+            nodes.append(helper.make_node("MatMul", [f"x{k}", f"w{k}"], [f"y{k}"], name=f"matmul_{k}"))
         graph = helper.make_graph(nodes, "weights_alone", inputs, outputs, inits)
         proto = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
         proto.ir_version = model.ir_version

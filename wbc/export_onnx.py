@@ -156,22 +156,33 @@ def quantize_weights(src: Path, dst: Path) -> None:
     import logging
 
     import onnx
-    from onnx import numpy_helper
     from onnxruntime.quantization import QuantType, quantize_dynamic
     model = onnx.load(str(src))
+    for k, node in enumerate(model.graph.node):
+        node.name = node.name or f"node_{k}"          # nodes are excluded by name
     const = {i.name: i for i in model.graph.initializer}
     # A constant of signed ones and zeros (the rotary half turn, `DeploymentStep.half_turn`) is
     # exact and cheap in float32; quantizing it would only add the activation's rounding.
-    exact = [n.name for n in model.graph.node if n.op_type in ("MatMul", "Gemm") and n.input[1] in const
-             and np.isin(numpy_helper.to_array(const[n.input[1]]), (-1.0, 0.0, 1.0)).all()]
+    exact = [n.name for n in model.graph.node if is_signed_permutation(n, const)]
+    named = Path(dst).with_suffix(".named.onnx")
+    onnx.save(model, str(named))
     # its advice to run shape-inference pre-processing first: the graph quantizes without it
     quiet = logging.getLogger().level
     logging.getLogger().setLevel(logging.ERROR)
     try:
-        quantize_dynamic(str(src), str(dst), op_types_to_quantize=["MatMul", "Gemm"],
+        quantize_dynamic(str(named), str(dst), op_types_to_quantize=["MatMul", "Gemm"],
                          weight_type=QuantType.QInt8, reduce_range=True, nodes_to_exclude=exact)
     finally:
         logging.getLogger().setLevel(quiet)
+        named.unlink(missing_ok=True)
+
+
+def is_signed_permutation(node, constants: dict) -> bool:
+    """True for a MatMul/Gemm whose constant second input holds only -1, 0 and 1."""
+    from onnx import numpy_helper
+    if node.op_type not in ("MatMul", "Gemm") or len(node.input) < 2 or node.input[1] not in constants:
+        return False
+    return bool(np.isin(numpy_helper.to_array(constants[node.input[1]]), (-1.0, 0.0, 1.0)).all())
 
 
 def onnx_session(path: str | Path, threads: int = 1):
