@@ -151,15 +151,23 @@ def train(
     holdout: bool = typer.Option(False, "--holdout", help="Leave out the clips `wbc eval` holds out (seeded split)."),
     model: str = typer.Option("bwm", "--model", help="bwm (behaviour world model) | mlp (the \"w/o BWM\" ablation); new runs only."),
     no_terrain: bool = typer.Option(False, "--no-terrain", help="Train only on clips without primitives; new runs only."),
+    ppo: list[str] = typer.Option(None, "--ppo", help="FIELD=VALUE of PPOConfig (repeat; e.g. desired_kl=0.02); new runs only."),
 ):
     """Train the behaviour world model tracker with PPO."""
+    from wbc.config import PPOConfig, parse_overrides
     from wbc.train import TrainError, train as run_training
     overrides = {"init_noise_std": init_std} if init_std is not None else None
     try:
+        if ppo and resume:
+            raise TrainError("--ppo applies to new runs only (a resumed run keeps its configuration)")
+        try:
+            ppo_overrides = parse_overrides(ppo, PPOConfig)
+        except ValueError as error:
+            raise TrainError(f"--ppo {error}") from error
         run_training(data, out, preset_name=preset, num_envs=envs, iterations=iterations, resume=resume,
                      seed=seed, num_threads=threads, save_every=save_every, quiet=quiet,
                      model_overrides=overrides, holdout=holdout, device=device, model_type=model,
-                     no_terrain=no_terrain)
+                     no_terrain=no_terrain, ppo_overrides=ppo_overrides)
     except TrainError as error:
         typer.secho(f"error: {error}", fg=typer.colors.RED, err=True)
         raise typer.Exit(1)

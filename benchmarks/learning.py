@@ -11,8 +11,16 @@ the held-out clip: MPKPE over the 14 tracked links (mm) and the share of frames 
 success thresholds. Criteria (printed, exit status 1 when one fails):
 
 * training-clip MPKPE of the last two evaluations at least 30 % below that of the first two;
-* mean training episode length of the last tenth of the iterations above that of the first tenth;
+* mean training episode length of the last tenth of the iterations above that of the first tenth,
+  counting only episodes started in the reference pose: a fallen start (`EnvConfig.fall_prob`)
+  that never rises lasts its whole recovery time (`recovery_seconds`, 250 steps), so a handful of
+  them move the mean of the last 100 episodes by more than any change in tracking does;
 * mean step reward of the last tenth positive.
+
+Each iteration's line also shows the update's KL (`policy/update_kl`, what the adaptive learning
+rate reacts to) and the shares of the episodes that ended in it by each cause (`env.end_causes`:
+the failure rows, recovery time-out, clip end, time-out); `learning.csv` holds every share.
+`--ppo FIELD=VALUE` (repeatable) overrides a `PPOConfig` field, e.g. ``--ppo desired_kl=0.02``.
 
 Writes `<out>/learning.csv` (one row per iteration, evaluation columns where evaluated) and the
 curves `<out>/learning.png` (copied to docs/learning.png, or docs/learning_quick.png with --quick,
@@ -63,12 +71,16 @@ def annotate(out: Path) -> tuple[list, list]:
 
 
 def run(args) -> int:
-    from wbc.config import preset
+    from wbc.config import PPOConfig, parse_overrides, preset
     from wbc.data import MotionLibrary
     from wbc.env import TrackingEnv
     from wbc.tracking_check import evaluate_tracking
     from wbc.train import Trainer
 
+    try:
+        ppo_overrides = parse_overrides(args.ppo, PPOConfig)      # before the minute of annotation
+    except ValueError as error:
+        raise SystemExit(f"error: --ppo {error}") from None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     train_records, held_records = annotate(out)
@@ -78,10 +90,11 @@ def run(args) -> int:
                  num_threads=args.threads)
     if args.init_std is not None:
         cfg = replace(cfg, model=replace(cfg.model, init_noise_std=args.init_std))
+    cfg = replace(cfg, ppo=replace(cfg.ppo, **ppo_overrides))
     env = TrackingEnv(train_lib, cfg.num_envs, cfg.env, seed=cfg.seed, num_threads=args.threads)
     trainer = Trainer(env, cfg, quiet=True)
     print(f"learning benchmark: tiny preset, {args.envs} envs, {args.iterations} iterations, "
-          f"initial action std {cfg.model.init_noise_std}, "
+          f"initial action std {cfg.model.init_noise_std}, PPO overrides {ppo_overrides or 'none'}, "
           f"training clips {[c.clip_id for c in train_lib.clips]}, held out {held_lib.clips[0].clip_id}",
           flush=True)
 
@@ -100,14 +113,19 @@ def run(args) -> int:
     t0 = time.perf_counter()
     while trainer.iteration < args.iterations:
         stats = trainer.iterate()
+        shares = end_shares(stats, env.end_causes)
         row = {"iteration": trainer.iteration, "seconds": time.perf_counter() - t0,
                "mean_step_reward": stats["reward/mean_step"],
                "episode_length": stats["episode/mean_length"],
+               "episode_length_reference_start": stats["episode/mean_length_reference_start"],
                "learning_rate": stats["policy/learning_rate"], "action_std": stats["policy/action_std"],
-               **{k: v for k, v in stats.items() if k.startswith("episode_end/")}}
+               "update_kl": stats["policy/update_kl"],
+               **{f"end_share/{k}": v for k, v in shares.items()}}
+        top = ", ".join(f"{k} {v:.2f}" for k, v in sorted(shares.items(), key=lambda kv: -kv[1])[:3] if v > 0)
         print(f"iter {trainer.iteration:4d}  {row['seconds']:6.0f} s  reward/step {row['mean_step_reward']:+.4f}"
-              f"  ep.len {row['episode_length']:5.1f}  lr {row['learning_rate']:.1e}  std {row['action_std']:.3f}",
-              flush=True)
+              f"  ep.len {row['episode_length']:5.1f} (ref. starts {row['episode_length_reference_start']:5.1f})"
+              f"  lr {row['learning_rate']:.1e}  kl {row['update_kl']:.4f}  std {row['action_std']:.3f}"
+              f"  ended by: {top or 'none'}", flush=True)
         if trainer.iteration % args.eval_every == 0 or trainer.iteration == args.iterations:
             row.update(evaluate(trainer.iteration))
         rows.append(row)
@@ -121,19 +139,26 @@ def run(args) -> int:
     return _verdict(rows, args)
 
 
+def end_shares(stats: dict, causes) -> dict[str, float]:
+    """{cause: share of this iteration's ended episodes} over `causes` (0 where none ended)."""
+    counts = {c: float(stats.get(f"episode_end/{c}", 0.0)) for c in causes}
+    total = sum(counts.values())
+    return {c: (n / total if total else 0.0) for c, n in counts.items()}
+
+
 def _verdict(rows: list[dict], args) -> int:
     evals = [r for r in rows if "train_mpkpe_mm" in r]
     train_rows = [r for r in rows if "episode_length" in r]
     tenth = max(1, len(train_rows) // 10)
     first_mpkpe = np.mean([r["train_mpkpe_mm"] for r in evals[:2]])
     last_mpkpe = np.mean([r["train_mpkpe_mm"] for r in evals[-2:]])
-    len_early = np.nanmean([r["episode_length"] for r in train_rows[:tenth]])
-    len_late = np.nanmean([r["episode_length"] for r in train_rows[-tenth:]])
+    len_early = np.nanmean([r["episode_length_reference_start"] for r in train_rows[:tenth]])
+    len_late = np.nanmean([r["episode_length_reference_start"] for r in train_rows[-tenth:]])
     reward_late = np.mean([r["mean_step_reward"] for r in train_rows[-tenth:]])
     drop = 1.0 - last_mpkpe / first_mpkpe
     checks = {
         f"MPKPE down {100 * drop:.0f}% ({first_mpkpe:.0f} -> {last_mpkpe:.0f} mm, need >= 30%)": drop >= 0.30,
-        f"episode length up ({len_early:.1f} -> {len_late:.1f} steps)": len_late > len_early,
+        f"episode length up ({len_early:.1f} -> {len_late:.1f} steps, reference-pose starts)": len_late > len_early,
         f"mean step reward positive ({reward_late:+.4f})": reward_late > 0,
     }
     held = [r["held_out_mpkpe_mm"] for r in evals]
@@ -177,8 +202,10 @@ def _plot(path: Path, rows: list[dict], args) -> Path | None:
     ax[0, 1].plot(it_e, [r["held_out_success"] for r in evals], "s--", label="held-out clip")
     ax[0, 1].set_ylabel("share of frames within thresholds")
     ax[0, 1].legend()
-    ax[1, 0].plot(it_t, [r["episode_length"] for r in train_rows])
+    ax[1, 0].plot(it_t, [r["episode_length"] for r in train_rows], label="all starts")
+    ax[1, 0].plot(it_t, [r["episode_length_reference_start"] for r in train_rows], label="reference-pose starts")
     ax[1, 0].set_ylabel("training episode length (steps, last 100)")
+    ax[1, 0].legend()
     ax[1, 1].plot(it_t, [r["mean_step_reward"] for r in train_rows])
     ax[1, 1].axhline(0.0, color="k", lw=0.5)
     ax[1, 1].set_ylabel("mean step reward")
@@ -203,6 +230,8 @@ def main(argv=None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--init-std", type=float, default=None, help="initial action std (default: the model's 1.0)")
+    p.add_argument("--ppo", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override a PPOConfig field (repeatable), e.g. desired_kl=0.02")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
     quick = {"envs": 32, "iterations": 400, "eval_every": 40, "eval_steps": 100}

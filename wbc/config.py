@@ -246,6 +246,32 @@ def preset(name: str, **train_overrides) -> TrainConfig:
     return replace(TrainConfig(model=PRESETS[name]), **train_overrides)
 
 
+def parse_overrides(pairs, cls) -> dict:
+    """``["FIELD=VALUE", ...]`` -> {field: value} for the dataclass `cls` (e.g. ``PPOConfig``),
+    each value converted to the type of the field's default (bool: true/false/1/0). Raises
+    ValueError naming the pair for an unknown field or a value of the wrong type."""
+    defaults = {f.name: getattr(cls(), f.name) for f in fields(cls)}
+    out = {}
+    for pair in pairs or ():
+        name, sep, text = str(pair).partition("=")
+        name = name.strip()
+        if not sep or name not in defaults:
+            raise ValueError(f"{pair!r}: expected FIELD=VALUE with FIELD one of {cls.__name__}'s "
+                             f"fields ({', '.join(defaults)})")
+        kind = type(defaults[name])
+        try:
+            if kind is bool:
+                if text.strip().lower() not in ("true", "false", "1", "0"):
+                    raise ValueError(text)
+                value = text.strip().lower() in ("true", "1")
+            else:
+                value = kind(text)
+        except ValueError:
+            raise ValueError(f"{pair!r}: {name} takes {kind.__name__} values, not {text!r}") from None
+        out[name] = value
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # Environment part (EnvConfig) goes below this line; owned by the environment.
 # ---------------------------------------------------------------------------------------------

@@ -516,6 +516,7 @@ class TrackingEnv:
             info["episode"] = {"return": self.episode_return[done].copy(),
                                "length": self.episode_step[done].copy(),
                                "failed": failed[local].copy(), "clip": self.clip[done].copy(),
+                               "fallen_start": self.fallen[done].copy(),
                                "cause": self._end_causes(local, failed, parts, sim_bad, recovering,
                                                           ended_clip)}
             self._update_fall_curriculum(done)

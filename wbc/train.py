@@ -56,7 +56,9 @@ class Trainer:
                        torch.Generator().manual_seed(cfg.seed), device=self.device)
         self.iteration = 0
         self.total_steps = 0
-        self.episodes: dict[str, deque] = {"return": deque(maxlen=100), "length": deque(maxlen=100)}
+        # the last 100 episodes; "length_reference_start": those started in the reference pose
+        # (a fallen start that never rises lasts its whole recovery time, whatever the tracking)
+        self.episodes: dict[str, deque] = {k: deque(maxlen=100) for k in ("return", "length", "length_reference_start")}
         self.obs = None
         self._tb = None
         self._tb_checked = False
@@ -82,7 +84,10 @@ class Trainer:
                 terms[name] = terms.get(name, 0.0) + float(np.sum(value))
             episode = result.info.get("episode") or {}
             self.episodes["return"].extend(np.asarray(episode.get("return", []), float).tolist())
-            self.episodes["length"].extend(np.asarray(episode.get("length", []), float).tolist())
+            lengths = np.asarray(episode.get("length", []), float)
+            self.episodes["length"].extend(lengths.tolist())
+            fallen = np.asarray(episode.get("fallen_start", np.zeros(len(lengths), bool)), bool)
+            self.episodes["length_reference_start"].extend(lengths[~fallen].tolist())
             for cause in episode.get("cause", ()):
                 causes[cause] = causes.get(cause, 0) + 1
 
@@ -154,7 +159,8 @@ class Trainer:
         stats.update({"iteration": self.iteration, "total_steps": self.total_steps,
                       "update/seconds": t2 - t1, "perf/samples_per_s": steps / (t2 - t0),
                       "episode/mean_return": _mean(self.episodes["return"]),
-                      "episode/mean_length": _mean(self.episodes["length"])})
+                      "episode/mean_length": _mean(self.episodes["length"]),
+                      "episode/mean_length_reference_start": _mean(self.episodes["length_reference_start"])})
         return stats
 
     def run(self, iterations: int) -> list[dict]:

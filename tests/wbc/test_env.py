@@ -166,6 +166,7 @@ def test_fallen_start_touches_floor_and_is_gated():
         if k < steps:
             assert not r.terminated.any()
     assert r.terminated.all()  # none got up with zero actions: all fail at the deadline
+    assert r.info["episode"]["fallen_start"].all()      # the learning criterion leaves these out
 
 
 def test_fall_curriculum_grows_on_success():

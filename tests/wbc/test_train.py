@@ -270,3 +270,48 @@ def test_device_cuda_falls_back_to_cpu_with_one_line(tmp_path):
     with pytest.raises(TrainError, match="--device"):
         train(None, tmp_path / "x", preset_name="tiny", num_envs=4, iterations=1, num_threads=1, quiet=True,
               env_factory=_fake, log=notes.append, device="tpu")
+
+
+class _FallenStartsFake(FakeTrackingEnv):
+    """Even envs start fallen and never rise: their episodes last 5x as long as the others'."""
+
+    def __init__(self, **kwargs):
+        super().__init__(episode_length=50, terminate_prob=0.0, **kwargs)
+        self.fallen = np.arange(self.num_envs) % 2 == 0
+        self.episode_length = np.where(self.fallen, 50, 10)      # per env
+
+    def step(self, actions):
+        result = super().step(actions)
+        done = result.terminated | result.truncated
+        result.info["episode"]["fallen_start"] = self.fallen[done].tolist()
+        return result
+
+
+def test_episode_length_of_reference_pose_starts_leaves_fallen_starts_out():
+    """A fallen start that never rises lasts its whole recovery time: `episode/mean_length`
+    mixes them in, `episode/mean_length_reference_start` (the learning criterion) does not."""
+    from wbc.config import preset
+    from wbc.train import Trainer
+    env = _FallenStartsFake(num_envs=4, seed=0)
+    trainer = Trainer(env, preset("tiny", num_envs=4, num_threads=1), quiet=True)
+    for _ in range(5):                       # 24 steps each: several 10- and 50-step episodes
+        stats = trainer.iterate()
+    ref = list(trainer.episodes["length_reference_start"])
+    assert ref and set(ref) == {10.0}
+    assert stats["episode/mean_length_reference_start"] == 10.0
+    assert stats["episode/mean_length"] > 10.0   # the fallen starts' 50-step episodes are in it
+
+
+def test_ppo_overrides_are_parsed_by_field_type_and_refused_in_one_line(tmp_path):
+    from wbc.config import PPOConfig, parse_overrides
+    assert parse_overrides(["desired_kl=0.02", "num_epochs=3", "normalize_advantages=false",
+                            "schedule=fixed"], PPOConfig) == \
+        {"desired_kl": 0.02, "num_epochs": 3, "normalize_advantages": False, "schedule": "fixed"}
+    for bad, words in ((["nope=1"], "FIELD=VALUE"), (["num_epochs=2.5"], "takes int values"),
+                       (["desired_kl"], "FIELD=VALUE"), (["normalize_advantages=maybe"], "takes bool values")):
+        with pytest.raises(ValueError, match=words):
+            parse_overrides(bad, PPOConfig)
+    from cli import wbc_app
+    result = CliRunner().invoke(wbc_app, ["train", "--data", str(tmp_path / "none.parquet"), "--out",
+                                          str(tmp_path / "run"), "--ppo", "num_epochs=x"])
+    assert result.exit_code == 1 and "--ppo" in result.output and "Traceback" not in result.output
