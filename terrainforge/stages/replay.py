@@ -14,6 +14,8 @@ import mujoco
 import numpy as np
 
 from terrainforge.motion import Motion
+from terrainforge.paramspec import param
+from terrainforge.stages.evidence import Replay
 
 # Body name -> contact link group. Bodies not listed (head, upper arms, small links) still count
 # as robot volume for the penetration tests, but carry no samples.
@@ -39,61 +41,22 @@ EXTRA_VOLUMES: dict[str, tuple[tuple[tuple[float, float, float], tuple[float, fl
 
 @dataclass(frozen=True)
 class ReplayParams:
-    """spacing: mean distance between surface samples (m) on most links.
-    fine_spacing: the same on `fine_links`, whose contacts with supports are lines or small patches
-        on the capsule proxies (soles on treads; hips and thighs on a seat; palms on a table;
-        shins on a kneeling pad).
-    seed: seed of the sample placement (fixed so that runs are reproducible).
-    capped_links: links whose capsule end caps are sampled; elsewhere a cap is where one proxy of a
-        limb joins the next (inside the real limb), so only the cylinder side is sampled."""
+    """Where the surface samples lie on the robot's collision proxies."""
 
-    spacing: float = 0.03
-    fine_spacing: float = 0.012
-    fine_links: tuple = ("left_foot", "right_foot", "pelvis", "left_hip", "right_hip",
-                         "left_thigh", "right_thigh", "left_hand", "right_hand",
-                         "left_shin", "right_shin")
-    seed: int = 0
-    capped_links: tuple = ("left_foot", "right_foot", "left_hand", "right_hand", "left_hip", "right_hip",
-                           "left_shin", "right_shin")
-
-
-@dataclass(frozen=True)
-class Replay:
-    fps: float
-    geom_names: tuple[str, ...]         # the V robot volumes: collision geoms, then EXTRA_VOLUMES
-    geom_link: tuple[str, ...]          # link group of each volume ("" if none)
-    seg_a: np.ndarray                   # (T, V, 3) capsule segment ends in the world (equal for spheres)
-    seg_b: np.ndarray                   # (T, V, 3)
-    radius: np.ndarray                  # (V,)
-    link_names: tuple[str, ...]         # sample link groups
-    sample_geom: np.ndarray             # (S,) index into the collision geoms (geom_pos/geom_rot)
-    sample_link: np.ndarray             # (S,) index into link_names
-    sample_local: np.ndarray            # (S, 3) position in the geom frame
-    normal_local: np.ndarray            # (S, 3) outward normal in the geom frame
-    root_pos: np.ndarray                # (T, 3) the floating base's position
-    geom_pos: np.ndarray                # (T, G, 3) collision geoms only
-    geom_rot: np.ndarray                # (T, G, 3, 3)
-
-    @property
-    def num_frames(self) -> int:
-        return int(self.geom_pos.shape[0])
-
-    @property
-    def num_samples(self) -> int:
-        return int(self.sample_geom.shape[0])
-
-    def samples_at(self, frame: int) -> np.ndarray:
-        """World positions (S, 3) of every sample at one frame."""
-        rot = self.geom_rot[frame, self.sample_geom]
-        return self.geom_pos[frame, self.sample_geom] + np.einsum("kij,kj->ki", rot, self.sample_local)
-
-    def samples(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """World positions and normals (T, len(index), 3) of the given samples."""
-        g = self.sample_geom[index]
-        rot = self.geom_rot[:, g]                       # (T, K, 3, 3)
-        pos = self.geom_pos[:, g] + np.einsum("tkij,kj->tki", rot, self.sample_local[index])
-        nrm = np.einsum("tkij,kj->tki", rot, self.normal_local[index])
-        return pos, nrm
+    spacing: float = param(0.03, "mean distance between surface samples on most links (a few per "
+                           "proxy width of 5-10 cm)", unit="m", gt=0, le=0.2)
+    fine_spacing: float = param(0.012, "the same on fine_links, whose contacts with supports are lines "
+                                "or small patches on the capsule proxies (soles on treads, hips and "
+                                "thighs on a seat, palms on a table, shins on a kneeling pad)",
+                                unit="m", gt=0, le=0.2)
+    fine_links: tuple = param(("left_foot", "right_foot", "pelvis", "left_hip", "right_hip",
+                               "left_thigh", "right_thigh", "left_hand", "right_hand",
+                               "left_shin", "right_shin"), "links sampled at fine_spacing")
+    seed: int = param(0, "seed of the sample placement (fixed so that runs are reproducible)", ge=0)
+    capped_links: tuple = param(("left_foot", "right_foot", "left_hand", "right_hand", "left_hip",
+                                 "right_hip", "left_shin", "right_shin"),
+                                "links whose capsule end caps are sampled; elsewhere a cap is where one "
+                                "proxy of a limb joins the next, inside the real limb")
 
 
 def capsule_surface_samples(radius: float, half_length: float, count: int,
