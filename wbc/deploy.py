@@ -104,16 +104,17 @@ class DeploymentStep(nn.Module):
         onehot = torch.arange(w)[None, :] == torch.remainder(pos, w)[:, None]          # (N, W)
         slot_pos = torch.where(onehot, pos[:, None], slot_pos)
         p = pos[:, None]
-        # What every layer shares is computed once (the rotary angles, the slot masks), and
-        # shapes are written with -1 rather than the batch size: at batch 1 the graph's time is
-        # mostly its small operators, not its weights (docs/wbc-eval.md, Inference latency).
+        # What every layer shares is computed once (the rotary angles, the slot masks), shapes
+        # are written with -1 rather than the batch size, and attention is two matmuls: at batch
+        # 1 the graph's time is mostly its small operators, not its weights (docs/wbc-eval.md,
+        # Inference latency).
         # Rotary embedding (`wbc.model.rotary`, rotate-half) of queries and keys together:
         # x * [cos, cos] + (x @ half_turn) * [sin, sin], where x @ half_turn = [-x2, x1] exactly
         # (one signed 1 per column), so the result is the training model's to the last bit.
         cos, sin = rotary_tables(p, hd, c.rope_base, h.dtype)                              # (N, 1, 1, D/2)
         cos2, sin2 = torch.cat([cos, cos], -1)[:, None], torch.cat([sin, sin], -1)[:, None]
         sel = onehot[:, None, :, None]
-        invalid = (slot_pos < 0)[:, None, :]
+        invalid = (slot_pos < 0)[:, None, None, :]
         new_k, new_v = [], []
         for i, block in enumerate(m.blocks):
             x = block.ln1(h)
@@ -123,9 +124,9 @@ class DeploymentStep(nn.Module):
             q, k, v = qk[:, 0], qk[:, 1], qkv[:, 2]                                         # (N, H, 1, D)
             ki = torch.where(sel, k, k_cache[i])                                           # (N, H, W, D)
             vi = torch.where(sel, v, v_cache[i])
-            scores = (q * ki).sum(-1) / math.sqrt(hd)                                      # (N, H, W)
+            scores = torch.matmul(q, ki.transpose(-1, -2)) / math.sqrt(hd)                 # (N, H, 1, W)
             scores = scores.masked_fill(invalid, float("-inf"))
-            y = (torch.softmax(scores, dim=-1)[..., None] * vi).sum(-2)                   # (N, H, D)
+            y = torch.matmul(torch.softmax(scores, dim=-1), vi)                             # (N, H, 1, D)
             h = h + block.attn.out(y.reshape(-1, c.width))
             h = h + block.ffn(block.ln2(h))
             new_k.append(ki)
