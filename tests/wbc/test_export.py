@@ -108,9 +108,9 @@ def test_cli_export_writes_a_loadable_model(tmp_path, tiny_checkpoint):
 #: target moves by action_scale, 0.07-0.55 rad, per unit), measured on the tiny preset with the
 #: paper's 32-frame window over 6 windows with resets (3 seeds): without the filter max
 #: 0.0068-0.0071, mean 0.0014-0.0015 (the actions' RMS is 0.08-0.09); with the filter the mean
-#: is 0.0017-0.0021 and p99 0.007-0.020, but a step where int8 rounding hands the command to
+#: is 0.0017-0.0020 and p99 0.007-0.018, but a step where int8 rounding hands the command to
 #: another GMM mode (nearly equally responsible in an untrained model) retracts it onto that
-#: mode's ellipsoid instead: max 0.076-0.106. docs/wbc-eval.md, "int8 weights".
+#: mode's ellipsoid instead: max 0.087-0.106. docs/wbc-eval.md, "int8 weights".
 INT8_MAX_NO_FILTER, INT8_MEAN, INT8_P99_FILTER, INT8_MAX_FILTER = 0.02, 0.005, 0.05, 0.2
 
 
