@@ -19,7 +19,7 @@ import numpy as np
 from scipy.ndimage import maximum_filter1d
 from scipy.signal import savgol_filter
 
-from terrainforge.geometry import point_segment_distance
+from terrainforge.geometry import lowest_point, point_segment_distance
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, in_group
 from terrainforge.replay import Replay
 
@@ -324,8 +324,7 @@ def foot_geoms(replay: Replay, link: str) -> list[int]:
 
 def sole_height(replay: Replay, geoms: list[int]) -> np.ndarray:
     """(T,) height of the lowest point of the given capsule proxies at each frame."""
-    low = np.minimum(replay.seg_a[:, geoms, 2], replay.seg_b[:, geoms, 2]) - replay.radius[geoms]
-    return low.min(axis=1)
+    return lowest_point(replay.seg_a[:, geoms], replay.seg_b[:, geoms], replay.radius[geoms])
 
 
 def close_gaps(mask: np.ndarray, width: int) -> np.ndarray:

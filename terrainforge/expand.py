@@ -18,6 +18,7 @@ from terrainforge.contact import Contacts
 from terrainforge.fit import BoxFit
 from terrainforge.geometry import boxes_overlap, segment_intersects_box
 from terrainforge.links import HANDS
+from terrainforge.paramspec import param
 from terrainforge.penetration import RobotVolume
 
 
@@ -89,6 +90,14 @@ class ExpandParams:
     drop_step: float = 0.01
     level_span: float = 0.01
     obstacle_margin: float = 0.01
+    level_step: float = param(
+        0.04, "treads whose tops differ by more than this are different levels of a flight: more "
+        "than the 1-3 cm by which stances on one tread differ (sole drift, pitched feet), less than "
+        "the lowest riser (6 cm)", unit="m", gt=0, le=0.5)
+    riser_clearance: float = param(
+        0.06, "furthest a foot on the lower of two treads stands from the riser between them: "
+        "climbing, the toe is placed 2-6 cm short of the riser ahead; descending, the heel 2-6 cm "
+        "past the riser behind (stair-gait studies)", unit="m", ge=0, le=0.5)
 
 
 def segment_box_distance(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -196,10 +205,13 @@ def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
 def supported_share(fit: BoxFit, contacts: Contacts, lo: np.ndarray, hi: np.ndarray,
                     face_band: float) -> float:
     """Share of the contacts touching the box's face (within `face_band` of it) whose plan position
-    lies on the (possibly shrunk) face; a horizontal box reads the contacts' rest points."""
+    lies on the (possibly shrunk) face; a horizontal box reads the contacts' rest points. A top
+    that expansion lowered (`BoxFit.lowered`) keeps the contacts that made it: they rest that much
+    higher, on the sunken surface's level."""
     points = contacts.rest if fit.horizontal else contacts.position
     local = (points[fit.members] - fit.center) @ fit.rotation
-    local = local[np.abs(local[:, 2] - fit.half_size[2]) <= face_band]
+    offset = local[:, 2] - fit.half_size[2]
+    local = local[(offset >= -face_band) & (offset <= face_band + fit.lowered)]
     inside = np.all((local[:, :2] >= lo[:2] - 1e-9) & (local[:, :2] <= hi[:2] + 1e-9), axis=1)
     return float(inside.mean()) if len(inside) else 0.0
 
@@ -292,9 +304,11 @@ def _lower_bottom_clear(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, dep
 
 
 def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: float,
-               params: ExpandParams = ExpandParams(), others: list[BoxFit] = ()) -> BoxFit | None:
+               params: ExpandParams = ExpandParams(), others: list[BoxFit] = (),
+               edges: tuple[float, float] = (-np.inf, np.inf)) -> BoxFit | None:
     """The grown box, or None when even its thinnest form intersects the robot. `others` are the
-    primitives it may touch but not grow into."""
+    primitives it may touch but not grow into; `edges`: the furthest its faces along axis 0 grow
+    (box frame; `step_edges`)."""
     half = fit.half_size.copy()
     reach = half + np.array([params.max_growth, params.max_growth, 0.0])
     caps = replace(local_capsules(fit, volume, contacts, params, reach),
@@ -305,8 +319,8 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
     if thin:
         lo[2] = hi[2] - min(params.min_thickness, 2 * half[2])
     lo, hi = prune_to_clear(fit, caps, contacts, lo, hi, params)
-    if fit.horizontal:
-        hi[2] -= resting_drop(caps, lo, hi, params)
+    drop = resting_drop(caps, lo, hi, params) if fit.horizontal else 0.0
+    hi[2] -= drop
     if not caps.clear(lo, hi):
         lo, hi = shrink_to_clear(caps, lo, hi, params)
         if supported_share(fit, contacts, lo, hi, params.face_band) < params.min_supported:
@@ -331,6 +345,8 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
                 margin[axis] = 0.0
                 return g <= 0 or caps.clear(l, h, strict=True, margin=margin)
             reach = params.crossed_growth if fit.crossed and axis == 0 else params.max_growth
+            if axis == 0:
+                reach = min(reach, max(0.0, edges[1] - hi[0] if side > 0 else lo[0] - edges[0]))
             g = _search(grown_clear, 0.0, reach, params.iterations)
             (hi if side > 0 else lo)[axis] += side * g
     if thin:
@@ -339,16 +355,73 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
         lo[2] = hi[2] - _search(lambda d: _lower_bottom_clear(caps, lo, hi, d),
                                 hi[2] - lo[2], deepest, params.iterations)
     centre_local = (lo + hi) / 2
-    return replace(fit, center=fit.center + fit.rotation @ centre_local, half_size=(hi - lo) / 2)
+    return replace(fit, center=fit.center + fit.rotation @ centre_local, half_size=(hi - lo) / 2,
+                   lowered=fit.lowered + drop)
+
+
+def step_edges(fits: list[BoxFit], contacts: Contacts, params: ExpandParams = ExpandParams()):
+    """Per box, the (low, high) positions along its axis 0 (box frame) that its faces may reach.
+
+    A tread the feet alone stood on while travelling (`BoxFit.crossed`) ends at the step edge
+    between it and the next level of the flight on either side along the travel, the nearest one
+    (tops more than `level_step` apart, contacts within `max_growth` of its width). The riser
+    lies in the gap between the two stances, next to the stance on the lower tread: climbers
+    place the toe just short of the riser ahead, descenders the heel just past the riser behind;
+    so the edge lies `riser_clearance` beyond the lower stance, and never past the gap's middle.
+    The last tread of a flight ends half the gap behind it past its stance: beyond, nothing was
+    stood on, and the treads of one flight are about equally deep. Other boxes: unbounded."""
+    out = [(-np.inf, np.inf)] * len(fits)
+    tops = np.array([f.center[2] + f.half_size[2] for f in fits])
+    for i, fit in enumerate(fits):
+        if not fit.crossed:
+            continue
+        own = (contacts.rest[fit.members] - fit.center) @ fit.rotation
+        x0, x1 = own[:, 0].min(), own[:, 0].max()
+        y0, y1 = own[:, 1].min() - params.max_growth, own[:, 1].max() + params.max_growth
+        reach = {1: (np.inf, np.inf), -1: (np.inf, np.inf)}     # side: (gap, reach past the stance)
+        for j, other in enumerate(fits):
+            if j == i or not other.crossed or abs(tops[j] - tops[i]) <= params.level_step:
+                continue
+            local = (contacts.rest[other.members] - fit.center) @ fit.rotation
+            if local[:, 1].max() < y0 or local[:, 1].min() > y1:
+                continue
+            if local[:, 0].min() >= x1:
+                side, gap = 1, local[:, 0].min() - x1
+            elif local[:, 0].max() <= x0:
+                side, gap = -1, x0 - local[:, 0].max()
+            else:
+                continue
+            near = min(gap / 2, params.riser_clearance)          # from the lower stance
+            past = near if tops[j] > tops[i] else gap - near
+            if gap < reach[side][0]:
+                reach[side] = (gap, past)
+        if np.isinf(reach[1][0]) and np.isinf(reach[-1][0]):
+            continue
+        for side in (1, -1):
+            if np.isinf(reach[side][0]):
+                reach[side] = (np.inf, reach[-side][0] / 2)       # the last tread of the flight
+        out[i] = (x0 - reach[-1][1], x1 + reach[1][1])
+    return out
+
+
+def growth_order(fits: list[BoxFit]) -> list[int]:
+    """Treads first, higher levels first: a higher tread growing back over a lower one stops at the
+    foot standing on the lower one, just short of its riser, while a lower tread growing forward
+    passes under the higher top unhindered (the feet there stand above it). Then the other boxes,
+    largest contact set first."""
+    def key(i):
+        f = fits[i]
+        return (0, -(f.center[2] + f.half_size[2]), i) if f.crossed else (1, -len(f.members), i)
+    return sorted(range(len(fits)), key=key)
 
 
 def expand_boxes(fits: list[BoxFit], volume: RobotVolume, contacts: Contacts, floor_z: float,
                  params: ExpandParams = ExpandParams()) -> list[BoxFit]:
-    """Grow the boxes one after another, largest contact set first; each stops at the robot and at
-    the others (grown or not yet)."""
-    order = sorted(range(len(fits)), key=lambda i: (-len(fits[i].members), i))
+    """Grow the boxes one after another (`growth_order`); each stops at the robot, at the others
+    (grown or not yet) and at its step edges (`step_edges`)."""
+    edges = step_edges(fits, contacts, params)
     current: list[BoxFit | None] = list(fits)
-    for i in order:
+    for i in growth_order(fits):
         others = [b for j, b in enumerate(current) if j != i and b is not None]
-        current[i] = expand_box(fits[i], volume, contacts, floor_z, params, others)
+        current[i] = expand_box(fits[i], volume, contacts, floor_z, params, others, edges[i])
     return [b for b in current if b is not None]

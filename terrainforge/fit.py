@@ -81,6 +81,7 @@ class BoxFit:
     members: np.ndarray      # indices into the contacts
     horizontal: bool
     crossed: bool = False    # stood on by the feet alone and aligned with the travel (axis 0)
+    lowered: float = 0.0     # how far (m) expansion brought the top down below its contacts
 
 
 def tangent_frame(points: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -138,22 +139,34 @@ def best_cut(uv: np.ndarray, min_points: int) -> tuple[int, float, float]:
     return best
 
 
-def travel_path(root_xy: np.ndarray, fps: float, params: FitParams = FitParams()) -> np.ndarray:
-    """(T, 2) the root's plan path averaged over `travel_smoothing` seconds: the root sways sideways
+@dataclass(frozen=True)
+class Travel:
+    """The root's plan path averaged over a gait cycle (`travel_path`), and its frame rate."""
+
+    path: np.ndarray     # (T, 2)
+    fps: float
+
+
+def travel_path(root_xy: np.ndarray, fps: float, params: FitParams = FitParams()) -> Travel:
+    """The root's plan path (T, 2) averaged over `travel_smoothing` seconds: the root sways sideways
     with every step, and over a gait cycle the sway cancels, leaving the direction of travel."""
     from scipy.ndimage import uniform_filter1d
     size = max(1, int(round(params.travel_smoothing * fps)))
-    return uniform_filter1d(np.asarray(root_xy, float), size=size, axis=0, mode="nearest")
+    return Travel(uniform_filter1d(np.asarray(root_xy, float), size=size, axis=0, mode="nearest"), fps)
 
 
-def travel_angle(contacts: Contacts, members: np.ndarray, travel: np.ndarray | None,
+def travel_angle(contacts: Contacts, members: np.ndarray, travel: Travel | None,
                  params: FitParams) -> float | None:
-    """Yaw of the root's plan travel over the members' frames, for supports stood on by the feet
-    alone; None when the root moved less than `travel_min` or other links touched."""
+    """Yaw of the root's plan travel over the members' frames, widened to a gait cycle
+    (`travel_smoothing`) around them, for supports stood on by the feet alone; None when the root
+    moved less than `travel_min` or other links touched. A stance in a fast climb lasts 0.2-0.3 s,
+    and the direction a tread is climbed in is the travel over the step cycle around it."""
     if travel is None or not all(in_group(contacts.link_names[k], FEET) for k in np.unique(contacts.link[members])):
         return None
     first, last = int(contacts.first_frame[members].min()), int(contacts.last_frame[members].max())
-    step = travel[min(last, len(travel) - 1)] - travel[first]
+    pad = max(0, int(round(params.travel_smoothing * travel.fps)) - (last - first)) // 2
+    first, last = max(0, first - pad), min(last + pad, len(travel.path) - 1)
+    step = travel.path[last] - travel.path[first]
     if np.linalg.norm(step) < params.travel_min:
         return None
     return float(np.arctan2(step[1], step[0]))
@@ -161,7 +174,7 @@ def travel_angle(contacts: Contacts, members: np.ndarray, travel: np.ndarray | N
 
 def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
                 params: FitParams = FitParams(), depth: int = 0,
-                travel: np.ndarray | None = None) -> list[BoxFit]:
+                travel: Travel | None = None) -> list[BoxFit]:
     support = -contacts.normal[members].mean(axis=0)
     support /= np.linalg.norm(support)
     horizontal = support[2] > params.up_cos
@@ -229,7 +242,7 @@ def one_sided(contacts: Contacts, members: np.ndarray, params: FitParams) -> boo
 
 
 def fit_boxes(contacts: Contacts, labels: np.ndarray, floor_z: float,
-              params: FitParams = FitParams(), travel: np.ndarray | None = None) -> list[BoxFit]:
+              params: FitParams = FitParams(), travel: Travel | None = None) -> list[BoxFit]:
     """Boxes of every cluster. The one-sided test reads the whole cluster: a seat under both hips
     may be split between them, and each part is then touched by one side only."""
     boxes: list[BoxFit] = []
@@ -267,7 +280,7 @@ def footprints_overlap(a: BoxFit, b: BoxFit, height_tolerance: float, gap: float
 
 def merge_overlapping(fits: list[BoxFit], contacts: Contacts, floor_z: float,
                       params: FitParams = FitParams(), height_tolerance: float = 0.02,
-                      travel: np.ndarray | None = None):
+                      travel: Travel | None = None):
     """Refit as one box every group of horizontal boxes at one height whose grown footprints
     overlap (two feet's patches on one platform), or meet and together nearly fill one rectangle
     (`merge_gap`, `merge_fill`); returns (boxes, which of them are new)."""

@@ -4,6 +4,9 @@ The floor is the lowest height that holds a real share of the upward-facing supp
 its height is the median of the contacts within `band` of that level. It is never above the
 lowest level a foot stood on: where the clip starts on a tread and never touches the ground, the
 floor cannot be seen, and anything higher than a stood-on level would put the robot inside it.
+That level is where the soles stood (the lowest point of the foot over each of its contacts),
+not where the contacts' rest points lie: a retargeted foot stands pitched, and the sole samples
+that rest within `contact.sole_band` of its lowest point spread that far upwards.
 Contacts lower than `floor_z + band` are the floor, not terrain.
 """
 
@@ -14,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.contact import Contacts
+from terrainforge.geometry import lowest_point
 from terrainforge.links import FEET, in_group
 from terrainforge.replay import Replay
 
@@ -25,8 +29,8 @@ class FloorParams:
     bin_size: histogram bin (m) used to find the lowest populated level.
     up_cos: a support counts as upward-facing when its normal's z exceeds this cosine.
     stance_points / stance_band: a level a foot stood on holds at least stance_points upward foot
-        contacts within stance_band (m) of each other (one planted sole gives some tens of samples;
-        a few stray points are not a stance)."""
+        contacts whose soles stood within stance_band (m) of each other (one planted sole gives
+        some tens of samples; a few stray points are not a stance)."""
 
     band: float = 0.07
     min_share: float = 0.1
@@ -41,24 +45,43 @@ def support_normals(contacts: Contacts) -> np.ndarray:
     return -contacts.normal
 
 
-def lowest_stance_level(contacts: Contacts, params: FloorParams = FloorParams()) -> float:
-    """Median rest height of the lowest level holding `stance_points` upward foot contacts within
-    `stance_band`; +inf when the feet stood nowhere."""
+def stance_levels(contacts: Contacts, replay: Replay, params: FloorParams = FloorParams()):
+    """((S,) sole level, (S,) contacts) of each span over which a foot made upward contacts: the
+    median height of that foot's lowest point over the span's frames, and how many of the foot's
+    upward contacts share the span (a stance gives all its sole samples one span)."""
     names = np.array(contacts.link_names)[contacts.link] if len(contacts) else np.zeros(0, str)
     feet = np.array([in_group(n, FEET) for n in names], bool)
-    z = np.sort(contacts.rest[feet & (support_normals(contacts)[:, 2] > params.up_cos), 2])
-    n = params.stance_points
-    if len(z) < n:
+    keep = feet & (support_normals(contacts)[:, 2] > params.up_cos)
+    if not keep.any():
+        return np.zeros(0), np.zeros(0, int)
+    spans, counts = np.unique(np.stack([contacts.link[keep], contacts.first_frame[keep],
+                                        contacts.last_frame[keep]], axis=1), axis=0, return_counts=True)
+    soles = {}
+    for link in np.unique(spans[:, 0]):
+        geoms = [g for g, n in enumerate(replay.geom_link) if n == contacts.link_names[link]]
+        soles[link] = lowest_point(replay.seg_a[:, geoms], replay.seg_b[:, geoms], replay.radius[geoms])
+    levels = np.array([np.median(soles[k][a:b + 1]) for k, a, b in spans])
+    return levels, counts
+
+
+def lowest_stance_level(contacts: Contacts, replay: Replay, params: FloorParams = FloorParams()) -> float:
+    """Median sole level of the lowest stances: the lowest span level whose spans within
+    `stance_band` above it hold `stance_points` upward foot contacts (a few stray points are not
+    a stance); +inf when the feet stood nowhere."""
+    levels, counts = stance_levels(contacts, replay, params)
+    order = np.argsort(levels, kind="stable")
+    levels, counts = levels[order], counts[order]
+    end = np.searchsorted(levels, levels + params.stance_band, side="right")
+    total = np.concatenate([[0], np.cumsum(counts)])
+    held = total[end] - total[:len(levels)]          # contacts of the spans in [level, level + band]
+    if not (held >= params.stance_points).any():
         return float("inf")
-    spread = z[n - 1:] - z[:len(z) - n + 1]          # span of each run of n consecutive heights
-    first = int(np.argmax(spread <= params.stance_band)) if (spread <= params.stance_band).any() else None
-    if first is None:
-        return float("inf")
-    return float(np.median(z[(z >= z[first]) & (z <= z[first] + params.stance_band)]))
+    first = int(np.argmax(held >= params.stance_points))
+    return float(np.median(levels[first:end[first]]))
 
 
 def estimate_floor(contacts: Contacts, replay: Replay, params: FloorParams = FloorParams()) -> float:
-    return min(_contact_floor(contacts, replay, params), lowest_stance_level(contacts, params))
+    return min(_contact_floor(contacts, replay, params), lowest_stance_level(contacts, replay, params))
 
 
 def _contact_floor(contacts: Contacts, replay: Replay, params: FloorParams) -> float:
@@ -67,8 +90,8 @@ def _contact_floor(contacts: Contacts, replay: Replay, params: FloorParams) -> f
     if len(z) == 0:
         # No support seen: the soles' lowest typical height stands in for the floor.
         feet = [i for i, g in enumerate(replay.geom_link) if in_group(g, FEET)]
-        lowest = np.minimum(replay.seg_a[:, feet, 2], replay.seg_b[:, feet, 2]) - replay.radius[feet]
-        return float(np.percentile(lowest.min(axis=1), 5))
+        return float(np.percentile(lowest_point(replay.seg_a[:, feet], replay.seg_b[:, feet],
+                                                replay.radius[feet]), 5))
     lo = z.min()
     bins = np.arange(lo, z.max() + 2 * params.bin_size, params.bin_size)
     counts, edges = np.histogram(z, bins=bins)

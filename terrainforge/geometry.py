@@ -49,6 +49,13 @@ def capsule_signed_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray,
     return point_segment_distance(points, a, b) - radius
 
 
+def lowest_point(seg_a: np.ndarray, seg_b: np.ndarray, radius: np.ndarray) -> np.ndarray:
+    """(T,) height of the lowest surface point of a link's capsule proxies at each frame: seg_a,
+    seg_b (T, G, 3), radius (G,). A capsule's lowest point lies one radius below its lower end
+    (a sole, wherever it stands pitched)."""
+    return (np.minimum(seg_a[..., 2], seg_b[..., 2]) - radius).min(axis=-1)
+
+
 def box_signed_distance(points: np.ndarray, center, half_size, rotation) -> np.ndarray:
     """Signed distance (negative inside) from points (..., 3) to an oriented box."""
     local = (np.asarray(points) - np.asarray(center)) @ np.asarray(rotation)

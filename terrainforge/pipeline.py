@@ -79,7 +79,7 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
             regrown = expand_boxes([f for f, m in zip(fits, merged) if m], volume, supports, floor_z,
                                    params.expand)
             fits = [f for f, m in zip(fits, merged) if not m] + regrown
-        fits = settle_boxes(fits, volume, supports, params.settle)
+        fits = settle_boxes(fits, volume, supports, params.settle, rep.fps)
     cats, clip_category = categorize(fits, supports, floor_z, params.categorize)
     primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))
     return Annotation(floor_z=floor_z, primitives=primitives, category=clip_category,

@@ -11,6 +11,11 @@ other face clears require. Faces only move inwards, so no new penetration can ap
 
 A sample counts as cleared by a face when it lies beyond that face's plane by its radius less
 `max_depth`; that is conservative at box edges.
+
+A link landing on a top overshoots it just before its contact starts (retargeted and resampled
+feet dip 1-4 cm below the tread for a frame or two, then stand on it): within `landing_window`
+before a contact of the box's own link starts, that link's samples at most `landing_depth` below
+the top do not lower it. The top is where the link stood, not where it overshot.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from terrainforge.contact import Contacts
 from terrainforge.expand import supported_share
 from terrainforge.fit import BoxFit
 from terrainforge.geometry import box_signed_distance
+from terrainforge.paramspec import param
 from terrainforge.penetration import RobotVolume
 
 # (axis, side) of each face in the box frame; the first is the contact face (+z).
@@ -46,22 +52,47 @@ class SettleParams:
     min_half_size: float = 0.01
     min_supported: float = 0.6
     face_band: float = 0.015
+    landing_window: float = param(
+        0.15, "a box's own link landing on its top may enter it this long before its contact "
+        "starts without lowering the top: a landing foot overshoots the tread for a frame or two "
+        "(smoothing and resampling of the source), a stance lasts 0.3 s or more", unit="s", ge=0, le=1)
+    landing_depth: float = param(
+        0.05, "deepest overshoot below the top (m) that the landing window forgives: retargeted "
+        "soles land 1-5 cm off the true surface; a link deeper than that passes through the box",
+        unit="m", ge=0, le=0.2)
 
 
 def proxy_samples(volume: RobotVolume, fit: BoxFit, reach: float, step: float):
     """Points along every proxy segment that comes within `reach` of the box, in the box frame,
-    with their proxy's radius: ((P, 3), (P,))."""
+    with their proxy's radius and the proxy's index in `volume`: ((P, 3), (P,), (P,))."""
     a = (volume.seg_a - fit.center) @ fit.rotation
     b = (volume.seg_b - fit.center) @ fit.rotation
     bound = fit.half_size + (volume.radius + reach)[:, None]
-    near = ~((np.minimum(a, b) > bound) | (np.maximum(a, b) < -bound)).any(axis=1)
+    near = np.flatnonzero(~((np.minimum(a, b) > bound) | (np.maximum(a, b) < -bound)).any(axis=1))
     a, b, radius = a[near], b[near], volume.radius[near]
     if len(a) == 0:
-        return np.zeros((0, 3)), np.zeros(0)
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0, int)
     length = np.linalg.norm(b - a, axis=1).max()
     t = np.linspace(0.0, 1.0, max(2, int(np.ceil(length / step)) + 1))
     points = a[:, None] + t[None, :, None] * (b - a)[:, None]
-    return points.reshape(-1, 3), np.repeat(radius, len(t))
+    return points.reshape(-1, 3), np.repeat(radius, len(t)), np.repeat(near, len(t))
+
+
+def landing_proxies(volume: RobotVolume, contacts: Contacts, members: np.ndarray, frames: int) -> np.ndarray:
+    """(N,) bool over the volume's proxies: those of a link in the `frames` frames before one of
+    its contacts among `members` starts."""
+    out = np.zeros(len(volume.frame), bool)
+    if frames <= 0 or len(members) == 0:
+        return out
+    last = int(volume.frame.max()) + 1
+    for link in np.unique(contacts.link[members]):
+        before = np.zeros(last + 1, int)
+        starts = np.unique(contacts.first_frame[members][contacts.link[members] == link])
+        np.add.at(before, np.maximum(starts - frames, 0), 1)
+        np.add.at(before, np.minimum(starts, last), -1)
+        window = np.cumsum(before)[:last] > 0
+        out |= (volume.link == link) & window[volume.frame]
+    return out
 
 
 def face_moves(points: np.ndarray, clearance: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -97,15 +128,18 @@ def cheapest_moves(moves: np.ndarray, limits: np.ndarray, sweeps: int = 3) -> np
 
 
 def settle_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts,
-               params: SettleParams = SettleParams()) -> BoxFit | None:
+               params: SettleParams = SettleParams(), fps: float = 50.0) -> BoxFit | None:
     """The box with faces pulled in so that the robot enters it by at most `max_depth` (as far as
-    the limits allow), or None when too little of it is left."""
+    the limits allow), or None when too little of it is left. `fps`: the replay's frame rate."""
     lo, hi = -fit.half_size.copy(), fit.half_size.copy()
-    points, radius = proxy_samples(volume, fit, params.max_depth, params.segment_step)
+    points, radius, proxy = proxy_samples(volume, fit, params.max_depth, params.segment_step)
     if len(points) == 0:
         return fit
     clearance = radius - params.max_depth
     inside = box_signed_distance(points, np.zeros(3), fit.half_size, np.eye(3)) < clearance
+    if fit.horizontal:
+        landing = landing_proxies(volume, contacts, fit.members, int(round(params.landing_window * fps)))
+        inside &= ~(landing[proxy] & (points[:, 2] - radius >= hi[2] - params.landing_depth))
     if not inside.any():
         return fit
     limits = np.array([params.max_lower] + [params.max_pull] * (len(FACES) - 1))
@@ -120,6 +154,6 @@ def settle_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts,
 
 
 def settle_boxes(fits: list[BoxFit], volume: RobotVolume, contacts: Contacts,
-                 params: SettleParams = SettleParams()) -> list[BoxFit]:
-    settled = (settle_box(f, volume, contacts, params) for f in fits)
+                 params: SettleParams = SettleParams(), fps: float = 50.0) -> list[BoxFit]:
+    settled = (settle_box(f, volume, contacts, params, fps) for f in fits)
     return [f for f in settled if f is not None]
