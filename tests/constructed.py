@@ -145,3 +145,14 @@ def start_on_tread(low: float = 0.15, high: float = 0.35, stand: float = 0.3) ->
     motion = hop_onto(high - low, stand=stand)
     motion.qpos[:, 2] += low
     return motion
+
+
+def start_on_tread_pitched(low: float = 0.15, high: float = 0.35, pitch: float = 0.15,
+                           stand: float = 0.5) -> Motion:
+    """`start_on_tread` with both feet pitched by `pitch` rad at the ankles (retargeted feet stand
+    pitched, some on their tip): the soles' lowest point is then below `low`, and the caller
+    lifts the clip by what a replay measures."""
+    motion = start_on_tread(low, high, stand=stand)
+    for j in ANKLE_PITCH:
+        motion.qpos[:, j] = pitch
+    return motion
