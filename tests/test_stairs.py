@@ -8,13 +8,12 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from terrainforge.contact import Contacts
-from terrainforge.expand import ExpandParams, growth_order, step_edges, supported_share
-from terrainforge.fit import BoxFit, FitParams, Travel, travel_angle
 from terrainforge.geometry import lowest_point
-from terrainforge.penetration import RobotVolume
-from terrainforge.replay import replay
-from terrainforge.settle import SettleParams, settle_box
+from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume, supported_share
+from terrainforge.stages.expand import ExpandParams, growth_order, step_edges
+from terrainforge.stages.fit import FitParams, Travel, travel_angle
+from terrainforge.stages.replay import replay
+from terrainforge.stages.settle import SettleParams, settle_box
 
 EDGE = ExpandParams().riser_clearance
 
@@ -56,7 +55,7 @@ def test_smooth_landing_and_drifting_stance_on_a_12cm_tread_is_found_within_2cm(
 
 def test_a_clip_that_never_touches_the_ground_has_its_floor_where_the_pitched_soles_stood(g1_model):
     from constructed import start_on_tread_pitched
-    from terrainforge.contact import foot_geoms, sole_height
+    from terrainforge.stages.evidence import foot_geoms, sole_height
     from terrainforge.pipeline import annotate_replay
     motion = start_on_tread_pitched(0.15, 0.35, pitch=0.2)
     rep = replay(motion, g1_model)
@@ -69,14 +68,14 @@ def test_a_clip_that_never_touches_the_ground_has_its_floor_where_the_pitched_so
 
 def test_the_floor_is_where_the_lowest_soles_stood_not_where_their_pitched_samples_rest():
     from types import SimpleNamespace
-    from terrainforge.floor import estimate_floor
+    from terrainforge.stages.floor import estimate_floor
     T = 20
     # left foot pitched: its capsule rises 4 cm from heel to toe, lowest point 0.15; the right
     # foot floats flat 2.5 cm higher and makes most of the contacts
     seg_a = np.tile([[0.0, 0.1, 0.16], [0.0, -0.1, 0.185]], (T, 1, 1))
     seg_b = np.tile([[0.15, 0.1, 0.20], [0.15, -0.1, 0.185]], (T, 1, 1))
     rep = SimpleNamespace(geom_link=("left_foot", "right_foot"), seg_a=seg_a, seg_b=seg_b,
-                          radius=np.array([0.01, 0.01]))
+                          radius=np.array([0.01, 0.01]), geom_pos=(seg_a + seg_b) / 2)
     left = np.stack([np.linspace(0.0, 0.08, 8), np.full(8, 0.1), np.linspace(0.15, 0.17, 8)], axis=1)
     right = np.stack([np.linspace(0.0, 0.15, 100), np.full(100, -0.1), np.full(100, 0.175)], axis=1)
     contacts = Contacts(np.concatenate([left, right]), np.tile([0.0, 0.0, -1.0], (108, 1)),

@@ -16,10 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainforge.contact import Contacts
-from terrainforge.geometry import lowest_point
 from terrainforge.links import FEET, in_group
-from terrainforge.replay import Replay
+from terrainforge.stages.evidence import Contacts, Replay, foot_geoms, sole_height
 
 
 @dataclass(frozen=True)
@@ -56,10 +54,7 @@ def stance_levels(contacts: Contacts, replay: Replay, params: FloorParams = Floo
         return np.zeros(0), np.zeros(0, int)
     spans, counts = np.unique(np.stack([contacts.link[keep], contacts.first_frame[keep],
                                         contacts.last_frame[keep]], axis=1), axis=0, return_counts=True)
-    soles = {}
-    for link in np.unique(spans[:, 0]):
-        geoms = [g for g, n in enumerate(replay.geom_link) if n == contacts.link_names[link]]
-        soles[link] = lowest_point(replay.seg_a[:, geoms], replay.seg_b[:, geoms], replay.radius[geoms])
+    soles = {k: sole_height(replay, foot_geoms(replay, contacts.link_names[k])) for k in np.unique(spans[:, 0])}
     levels = np.array([np.median(soles[k][a:b + 1]) for k, a, b in spans])
     return levels, counts
 
@@ -90,8 +85,7 @@ def _contact_floor(contacts: Contacts, replay: Replay, params: FloorParams) -> f
     if len(z) == 0:
         # No support seen: the soles' lowest typical height stands in for the floor.
         feet = [i for i, g in enumerate(replay.geom_link) if in_group(g, FEET)]
-        return float(np.percentile(lowest_point(replay.seg_a[:, feet], replay.seg_b[:, feet],
-                                                replay.radius[feet]), 5))
+        return float(np.percentile(sole_height(replay, feet), 5))
     lo = z.min()
     bins = np.arange(lo, z.max() + 2 * params.bin_size, params.bin_size)
     counts, edges = np.histogram(z, bins=bins)
