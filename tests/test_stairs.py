@@ -123,6 +123,21 @@ def test_a_top_that_expansion_lowered_keeps_its_contacts():
 
 # --------------------------------------------------------------------------------- expand ----
 
+def test_a_foot_gliding_onto_a_tread_below_its_top_does_not_lower_it():
+    from terrainforge.stages.expand import local_capsules, resting_drop
+    params = ExpandParams()
+    fit = tread(np.arange(18), [0.0, 0.0, 0.15], [0.2, 0.2, 0.15], crossed=False)   # top at 0.30
+    contacts = feet_cloud(patch(-0.1, 0.1, 0.30), first=20, last=40)
+    gliding = ([-0.05, 0.0, 0.315], [0.05, 0.0, 0.315], 0.03)   # level, lowest point 1.5 cm in
+    resting = ([-0.05, 0.0, 0.33], [0.05, 0.0, 0.33], 0.03)
+    lo, hi = -fit.half_size, fit.half_size
+    for frame, drop in ((15, 0.0), (5, 0.015 - params.growth_tolerance)):
+        capsules = [gliding if t == frame else resting for t in range(41)]
+        caps = local_capsules(fit, one_capsule_per_frame(capsules), contacts, params, fit.half_size + 0.2)
+        # 5 frames before the contact starts the foot lands; 15 frames before, it rests there
+        assert resting_drop(caps, lo, hi, params) == pytest.approx(drop, abs=1e-9)
+
+
 def flight(gap: float):
     """Three treads climbed along +x at 0.15, 0.30, 0.45 m, one 0.2 m stance patch each, the
     patches `gap` apart."""

@@ -140,6 +140,7 @@ class LocalCapsules:
     strict: np.ndarray       # (M,) radius - `growth_tolerance` for every proxy: what new volume must clear
     strict_sink: np.ndarray  # (M,) the same as `sink` for new volume
     obstacles: tuple = ()    # other primitives as (centre, rotation, half size) in the box frame
+    approach: np.ndarray | None = None  # (M,) the box's own links just before a contact starts
 
     def clear(self, lo: np.ndarray, hi: np.ndarray, strict: bool = False, margin=None) -> bool:
         """Whether the box [lo, hi] meets neither another primitive nor the robot. `margin` (3,):
@@ -176,18 +177,23 @@ def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params:
             frames[max(0, f - params.contact_padding):l + 1 + params.contact_padding] = True
         tol[(volume.link == link) & frames[volume.frame]] = params.contact_tolerance
     sink, strict_sink = np.zeros(len(a)), np.zeros(len(a))
+    approach = np.zeros(len(a), bool)
     if fit.horizontal:
         resting = np.isin(volume.link, np.unique(contacts.link[m]))
         sink[resting] = np.maximum(params.top_sink - tol[resting], 0.0)
         strict_sink[resting] = max(params.growth_sink - params.growth_tolerance, 0.0)
         for link in np.unique(contacts.link[m]):
             impact = np.zeros(volume.frame.max() + 1, bool)
+            before = np.zeros(volume.frame.max() + 1, bool)
             for f in contacts.first_frame[m][contacts.link[m] == link]:
                 impact[max(0, f - params.contact_padding):f + 1 + params.contact_padding] = True
+                before[max(0, f - params.contact_padding):f] = True
             landing = (volume.link == link) & impact[volume.frame]
             strict_sink[landing] = max(params.top_sink - params.growth_tolerance, 0.0)
+            approach |= (volume.link == link) & before[volume.frame]
     return LocalCapsules(a[near], b[near], (volume.radius - tol)[near], sink[near],
-                         (volume.radius - params.growth_tolerance)[near], strict_sink[near])
+                         (volume.radius - params.growth_tolerance)[near], strict_sink[near],
+                         approach=approach[near])
 
 
 def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
@@ -253,7 +259,10 @@ def resting_drop(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params: Ex
     it (a seated thigh touches the seat while the hip capsules, which made the contacts, hover
     7 mm above it). A proxy rests level when its lowest surface over the footprint varies by at
     most `level_span` (m): one that slopes down across the footprint (a thigh past a seat's front
-    edge) or passes deeper is left to the clearance tests."""
+    edge) or passes deeper is left to the clearance tests. The box's own links in the
+    `contact_padding` frames before one of their contacts starts are landing, not resting (a
+    retargeted foot glides onto a tread 1-3 cm below its top, then stands on it): the settle stage
+    does not lower a top for them either (`settle.landing_window`)."""
     if len(caps.a) == 0:
         return 0.0
     length = float(np.linalg.norm(caps.b - caps.a, axis=1).max())
@@ -261,7 +270,7 @@ def resting_drop(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params: Ex
     points = caps.a[:, None] + t[None, :, None] * (caps.b - caps.a)[:, None]      # (M, n, 3)
     bottom = points[..., 2] - (caps.strict + params.growth_tolerance)[:, None]     # radius
     over = np.all((points[..., :2] >= lo[:2]) & (points[..., :2] <= hi[:2]), axis=-1)
-    rows = over.any(axis=1)
+    rows = over.any(axis=1) & (True if caps.approach is None else ~caps.approach)
     if not rows.any():
         return 0.0
     low = np.where(over, bottom, np.inf)[rows].min(axis=1)
