@@ -51,6 +51,21 @@ def test_sink_share_decides_float_or_sink(share, sign):
     assert all(np.sign(d["offset"]) == sign for d in drawn)
 
 
+def test_float_share_sends_only_that_share_of_stances_far_off():
+    """Real contact-enforcing retargeting keeps the foot's lowest point within `near` of the top on
+    most stances; `float_share` of them are `offset_min`-`offset` off."""
+    spans = [[(i * 20, i * 20 + 9) for i in range(200)], []]
+    _, drawn = stance_displacement(spans, 4000, np.random.default_rng(3), offset=0.05, offset_min=0.01,
+                                   sink_share=0.0, drift=0.0, skate=0.0, float_share=0.25, near=0.01)
+    off = np.array([d["offset"] for d in drawn])
+    far = np.abs(off) > 0.01
+    assert np.all(np.abs(off[~far]) <= 0.01) and np.all((off[far] >= 0.01) & (off[far] <= 0.05))
+    assert 0.15 < far.mean() < 0.35
+    _, none = stance_displacement(spans, 4000, np.random.default_rng(3), offset=0.05, offset_min=0.01,
+                                  drift=0.0, skate=0.0, float_share=0.0, near=0.005)
+    assert max(abs(d["offset"]) for d in none) <= 0.005
+
+
 def test_height_scale_adds_a_share_of_the_support_height():
     heights = [[0.0, 0.5, 1.0], [0.0, 0.5]]
     _, drawn = stance_displacement(SPANS, 260, np.random.default_rng(2), offset=0.0, offset_min=0.0,
@@ -59,7 +74,7 @@ def test_height_scale_adds_a_share_of_the_support_height():
 
 
 def test_params_ranges_are_checked():
-    for bad in ({"offset": 0.1}, {"fps": 25.0}, {"drift": float("nan")}, {"offset": 0.02, "offset_min": 0.03},
+    for bad in ({"offset": 0.1}, {"fps": 25.0}, {"drift": float("nan")}, {"offset": 0.02, "offset_min": 0.03}, {"near": 0.05}, {"float_share": 1.5},
                 {"end_after": 0.0}):
         with pytest.raises(ValueError, match="ArtefactParams"):
             ArtefactParams(**bad)

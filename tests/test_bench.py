@@ -303,6 +303,28 @@ def test_validation_columns_round_trip():
         pytest.approx((0.012, 0.25, 0.9))
 
 
+def test_synthetic_truth_scored_like_a_real_clip():
+    """`truth_supports` keeps the boxes a contact touched (not untouched ones, not a backrest) in the
+    real suite's layout; a box on the tread's top scores as found, one 3 cm high only within 5 cm."""
+    from terrainforge.bench.real import score_clip
+    from terrainforge.bench.scenes import truth_supports
+    from terrainforge.synth.terrain import Box, Terrain
+    boxes = (Box(np.array([0.5, 0, 0.075]), np.array([0.15, 0.4, 0.075]), np.array([1.0, 0, 0, 0]), "stairs"),
+             Box(np.array([0.8, 0, 0.15]), np.array([0.15, 0.4, 0.15]), np.array([1.0, 0, 0, 0]), "stairs"),
+             Box(np.array([1.1, 0, 0.5]), np.array([0.05, 0.4, 0.5]), np.array([1.0, 0, 0, 0]), "chair"))
+    contacts = [{"link": "left_foot", "support": 0, "first_frame": 0, "last_frame": 9},
+                {"link": "torso", "support": 2, "first_frame": 0, "last_frame": 9},
+                {"link": "right_foot", "support": "floor", "first_frame": 0, "last_frame": 9}]
+    terrain = Terrain(boxes, 0.0, {"contacts": contacts, "roles": ["tread", "tread", "backrest"], "untouched": [1]})
+    truth = truth_supports(terrain)
+    assert [s["top"] for s in truth["supports"]] == pytest.approx([0.15])
+    on_top = Primitive(np.array([0.5, 0.05, 0.1]), np.array([0.1, 0.2, 0.05]), np.array([1.0, 0, 0, 0]), "stairs")
+    high = Primitive(np.array([0.5, 0.05, 0.13]), np.array([0.1, 0.2, 0.05]), np.array([1.0, 0, 0, 0]), "stairs")
+    assert score_clip([on_top], 0.0, truth, True)["found2"] == 1
+    scored = score_clip([high], 0.0, truth, True)
+    assert (scored["found2"], scored["found5"], scored["spurious"]) == (0, 1, 0)
+
+
 # ------------------------------------------------------------------------- end to end
 def test_bench_quick_one_family_end_to_end(tmp_path):
     runner = CliRunner()
@@ -314,6 +336,9 @@ def test_bench_quick_one_family_end_to_end(tmp_path):
     assert set(report["summary"]) == {"step_up_box", "overall"}
     ours = report["summary"]["step_up_box"]["ours"]
     assert ours["h_err_mean"] < 0.05 and ours["f5"] > 0.3
+    support = report["summary"]["step_up_box"]["support"]
+    assert support["supports"] >= 1 and 0.0 <= support["recall2"] <= 1.0
+    assert "scored like the real clips" in (tmp_path / "a" / "report.md").read_text()
     for name in ("report.md", "metrics.png"):
         assert (tmp_path / "a" / name).stat().st_size > 0
     assert list((tmp_path / "a").glob("worst_step_up_box_*.png"))

@@ -90,6 +90,11 @@ def evaluate_scene(motion: Motion, terrain, model, params: PipelineParams = Pipe
         scores.update(pens[name])
         result["methods"][name] = scores
         result["errors"][name] = [float(e) for e in errors]
+    from terrainforge.bench.real import ground_was_stood_on, score_clip
+    from terrainforge.bench.scenes import truth_supports
+    # the real suite's scoring of our boxes (support recall, precision, spurious), comparable with it
+    result["support"] = score_clip(ann.primitives, ann.floor_z, truth_supports(terrain),
+                                   ground_was_stood_on(truth_rep, truth.floor_z))
     rasters = Rasters(grid, heights, points, truth.floor_z) if keep_rasters else None
     return result, rasters
 

@@ -410,6 +410,28 @@ def aggregate(rows: list[dict]) -> dict[str, dict[str, float]]:
     return out
 
 
+def support_summary(rows: list[dict]) -> dict:
+    """{"support": the real suite's pooled figures of our boxes} over the rows that carry them."""
+    scored = [r["support"] for r in rows if "support" in r]
+    return {"support": summarize_real(scored)} if scored else {}
+
+
+SUPPORT_HEADER = ("family", "n", "supports", "R@2cm", "R@5cm", "primitives", "precision", "spurious", "floor ok",
+                  "F1@2cm")
+
+
+def support_rows(report: dict) -> list[list[str]]:
+    """Per family: the real suite's figures of our boxes beside the cell-wise F1@2cm."""
+    rows = []
+    for family, agg in report["summary"].items():
+        s = agg.get("support")
+        if s:
+            rows.append([family, str(agg["instances"]), str(s["supports"]), _fmt(s["recall2"]), _fmt(s["recall5"]),
+                         str(s["primitives"]), _fmt(s["precision"]), str(s["spurious"]),
+                         f"{s['floor_ok']}/{s['clips']}", _fmt(agg["ours"].get("f2"))])
+    return rows
+
+
 def build_report(config: BenchConfig, scenes: list[dict], flats: list[dict], reals: list[dict] = ()) -> dict:
     ok = [r for r in scenes if "failed" not in r]
     families = sorted({r["family"] for r in scenes}, key=lambda f: (f == "examples", f))
@@ -417,12 +439,12 @@ def build_report(config: BenchConfig, scenes: list[dict], flats: list[dict], rea
     for family in families:
         rows = [r for r in ok if r["family"] == family]
         if rows:
-            summary[family] = {"instances": len(rows), **aggregate(rows)}
+            summary[family] = {"instances": len(rows), **aggregate(rows), **support_summary(rows)}
     synthetic = [r for r in ok if r["family"] != "examples"] or ok
     for label, rows in (("overall", [r for r in synthetic if not r["family"].endswith(ART)]),
                         ("overall" + ART, [r for r in synthetic if r["family"].endswith(ART)])):
         if rows:
-            summary[label] = {"instances": len(rows), **aggregate(rows)}
+            summary[label] = {"instances": len(rows), **aggregate(rows), **support_summary(rows)}
     flat_summary = {}
     if flats:
         for method in METHODS:
@@ -529,6 +551,14 @@ def write_report(report: dict, out: Path) -> None:
         lines += ["| " + " | ".join(row) + " |" for row in table_rows(report)]
         lines += ["", "Truth reference penetration (generator's own contact softness): " + ", ".join(
             f"{f} {_fmt(a['truth']['pen_max'], 100)} cm" for f, a in report["summary"].items()), ""]
+        support = support_rows(report)
+        if support:
+            lines += ["## Synthetic scenes scored like the real clips", "",
+                      "Our boxes scored as the real suite scores them (bench/real.py: a support touched by a "
+                      "recorded contact is found when a box's top is within 2 / 5 cm of it and most of the box's "
+                      "footprint lies on it; precision and spurious over our boxes), beside the cell-wise F1@2cm.",
+                      "", "| " + " | ".join(SUPPORT_HEADER) + " |", "|" + "---|" * len(SUPPORT_HEADER)]
+            lines += ["| " + " | ".join(row) + " |" for row in support] + [""]
         lines += ["## Ours vs baseline", "", "| family | " + " | ".join(label for _, label, _, _ in COLUMNS) + " |",
                   "|---|" + "---|" * len(COLUMNS)]
         for family, wins in report["ours_vs_baseline"].items():

@@ -92,6 +92,23 @@ def scored_terrain(terrain):
                    terrain.meta)
 
 
+def truth_supports(terrain) -> dict:
+    """The terrain as the real suite's truth (`supports.json` entry: `floor_z`, `supports` with
+    `top`, `center`, `half_size`, `quat`): the boxes some recorded contact touches, so that
+    `bench.real.score_clip` scores a synthetic clip the way it scores a real one. Backrests are
+    left out (they are leaned on at their front face, never stood on at their top)."""
+    roles = list(terrain.meta.get("roles", []))
+    touched = {int(c["support"]) for c in terrain.meta.get("contacts", []) if c.get("support", "floor") != "floor"}
+    untouched = {int(i) for i in terrain.meta.get("untouched", [])}
+    supports = []
+    for i, b in enumerate(terrain.boxes):
+        if i in touched and i not in untouched and (i >= len(roles) or roles[i] != "backrest"):
+            supports.append({"name": roles[i] if i < len(roles) else str(i), "top": b.top_face_height(),
+                             "center": list(map(float, b.center)), "half_size": list(map(float, b.half_size)),
+                             "quat": list(map(float, b.quat))})
+    return {"floor_z": float(terrain.floor_z), "supports": supports}
+
+
 def instance_seed(seed: int, family: str, index: int, attempt: int = 0) -> int:
     """The generator seed of one instance: a function of the bench seed, family name and index."""
     key = [int(seed), zlib.crc32(family.encode()), int(index), int(attempt)]

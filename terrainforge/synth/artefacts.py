@@ -11,8 +11,8 @@ each of the ways below. Each artefact is a small pure function of its inputs and
 
 | artefact | function | parameter (range) | physical reason |
 |---|---|---|---|
-| sole offset per stance | `stance_displacement` | `offset` 0-0.05 m, `sink_share` 0-1 | retargeting solves contacts softly: each stance ends up centimetres above (mostly) or below the true surface |
-| offset growing with height | `stance_displacement` | `height_scale` 0-0.1 | the human's and the G1's proportions differ, so a raised stance is off by a share of its height (CRISP stair_61: 3-7 cm on treads 0.4-0.8 m up) |
+| sole offset per stance | `stance_displacement` | `near` 0-0.02 m; `float_share` 0-1 of the stances `offset` 0-0.05 m off, `sink_share` 0-1 of those below | a contact-enforcing retargeter keeps the lowest point of the foot within about a centimetre of the surface (CRISP: median 0.5 cm), but some stances end up centimetres above or (other retargeters) below it |
+| offset growing with height | `stance_displacement` | `height_scale` 0-0.1 | the human's and the G1's proportions differ, so a raised stance may be off by a share of its height |
 | height drift in a stance | `stance_displacement` | `drift` 0.01-0.03 m | the retargeted ankle height follows the human's rolling foot (heel-to-toe) |
 | foot skate | `stance_displacement` | `skate` 0.01-0.03 m | retargeting keeps the human's foot path, not a fixed contact point |
 | smooth landing | `glide_landings` | `glide` 0-0.3 s (max; each landing draws U(0, glide)) | real feet often glide onto a tread; the planner's landings all end in one sharp deceleration |
@@ -55,7 +55,9 @@ class ArtefactParams:
     """Artefact magnitudes of one clip. Defaults: typical of the real stair clips; `sample`
     draws each in its range. Ranges are checked on entry (`ValueError` names the field)."""
 
-    offset: float = 0.04        # m, max |sole offset| of a stance (each draws U(offset_min, offset)); 0-0.05
+    offset: float = 0.04        # m, max |sole offset| of a far-off stance (each draws U(offset_min, offset)); 0-0.05
+    float_share: float = 1.0    # share of stances that are far off (the rest lie within `near`); 0-1
+    near: float = 0.01          # m, max |offset| of the other stances (each draws U(-near, near)); 0-0.02
     offset_min: float = 0.0     # m; 0-offset
     sink_share: float = 0.25    # share of stances below the surface (the rest float); 0-1
     height_scale: float = 0.05  # offset added per metre of support height above the floor; 0-0.1
@@ -71,7 +73,7 @@ class ArtefactParams:
 
     RANGES = {"offset": (0.0, 0.05), "drift": (0.0, 0.03), "skate": (0.0, 0.03), "glide": (0.0, 0.3),
               "jitter": (0.0, 0.004), "joint_jitter": (0.0, 0.01), "sink_share": (0.0, 1.0), "height_scale": (0.0, 0.1),
-              "end_after": (0.2, 0.8)}
+              "end_after": (0.2, 0.8), "float_share": (0.0, 1.0), "near": (0.0, 0.02)}
 
     def __post_init__(self):
         for name, (lo, hi) in self.RANGES.items():
@@ -84,8 +86,8 @@ class ArtefactParams:
     def sample(cls, rng: np.random.Generator, category: str = "") -> "ArtefactParams":
         """One clip's artefacts: magnitudes over their real ranges, a random source rate, and
         (half the stair clips) a start on the first tread, (half the clips) an end on a support."""
-        return cls(offset=float(rng.uniform(0.02, 0.04)), offset_min=0.0, sink_share=float(rng.uniform(0.0, 0.3)),
-                   height_scale=float(rng.uniform(0.0, 0.1)),
+        return cls(offset=float(rng.uniform(0.03, 0.05)), offset_min=0.01, sink_share=float(rng.uniform(0.0, 0.3)),
+                   float_share=float(rng.uniform(0.1, 0.3)), near=0.01, height_scale=float(rng.uniform(0.0, 0.02)),
                    drift=float(rng.uniform(0.01, 0.03)), skate=float(rng.uniform(0.015, 0.03)),
                    glide=float(rng.uniform(0.1, 0.3)), jitter=float(rng.uniform(0.0, 0.002)),
                    joint_jitter=float(rng.uniform(0.0, 0.003)), fps=float(rng.choice(SOURCE_FPS)),
@@ -147,11 +149,13 @@ def _fill_between(values: np.ndarray, spans: list[tuple[int, int]]) -> None:
 def stance_displacement(spans: list[list[tuple[int, int]]], num_frames: int, rng: np.random.Generator,
                         offset: float = 0.04, offset_min: float = 0.0, sink_share: float = 0.25,
                         drift: float = 0.02, skate: float = 0.025, heights=None,
-                        height_scale: float = 0.0) -> tuple[np.ndarray, list[dict]]:
+                        height_scale: float = 0.0, float_share: float = 1.0,
+                        near: float = 0.0) -> tuple[np.ndarray, list[dict]]:
     """Sole displacement (T, 2, 3) per foot, and per stance what was drawn.
 
-    Each stance k of each foot gets a vertical offset o_k = ±U(offset_min, offset) (below the
-    surface with probability `sink_share`) plus `height_scale` times the stance's support height
+    Each stance k of each foot gets, with probability `float_share`, a vertical offset
+    o_k = ±U(offset_min, offset) (below the surface with probability `sink_share`), otherwise
+    o_k = U(-near, near) (the foot's lowest point kept near the surface), plus `height_scale` times the stance's support height
     above the floor (`heights`, per foot a list per span; default 0), a height drift d_k = U(0, drift) rising linearly over
     the stance from -d_k/2 to +d_k/2, and a skate s_k = U(0, skate) along a random horizontal
     direction, also linear from -s_k/2 to +s_k/2 (so the stance's mid frame is offset by o_k only
@@ -160,7 +164,10 @@ def stance_displacement(spans: list[list[tuple[int, int]]], num_frames: int, rng
     drawn = []
     for k, foot_spans_ in enumerate(spans):
         for j, (a, b) in enumerate(foot_spans_):
-            o = float(rng.uniform(offset_min, offset)) * (-1.0 if rng.random() < sink_share else 1.0)
+            if float_share >= 1.0 or rng.random() < float_share:
+                o = float(rng.uniform(offset_min, offset)) * (-1.0 if rng.random() < sink_share else 1.0)
+            else:
+                o = float(rng.uniform(-near, near))
             o += height_scale * (0.0 if heights is None else float(heights[k][j]))
             d = float(rng.uniform(0.0, drift))
             s = float(rng.uniform(0.0, skate))
@@ -368,7 +375,8 @@ def apply_artefacts(motion, terrain, params: ArtefactParams, rng: np.random.Gene
     spans = foot_spans(meta.get("contacts", []), len(qpos))
     heights = span_heights(meta.get("contacts", []), spans, terrain)
     disp, drawn = stance_displacement(spans, len(qpos), rng, params.offset, params.offset_min, params.sink_share,
-                                      params.drift, params.skate, heights, params.height_scale)
+                                      params.drift, params.skate, heights, params.height_scale,
+                                      params.float_share, params.near)
     disp += glide_landings(soles(qpos), spans, params.glide, rng=rng)
     moved = realize_feet(qpos, disp, spans)
     loaded = through_loader(moved, params.fps, rng, params.jitter, params.joint_jitter)
