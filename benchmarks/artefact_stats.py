@@ -1,7 +1,7 @@
 """Foot-contact statistics of the real stair clips beside the synthetic `stairs_up` family, clean
 and with the artefacts of `terrainforge.synth.artefacts` (docs/synth.md has the table).
 
-    python benchmarks/artefact_stats.py [--seeds 8] [--real ../shared/data/terrain_real/crisp_stairs]
+    python benchmarks/artefact_stats.py [--seeds 8] [--family stairs_up] [--real ../shared/data/terrain_real/crisp_stairs]
 
 Same statistics code (`terrainforge.synth.stats`) on both; the real clips are read with the
 loader (30 fps npz -> 50 fps), the synthetic ones go through it too when they carry artefacts.
@@ -27,6 +27,9 @@ ROWS = (("stances", "stances", 1, "d"), ("stance_s_p50", "stance s P50", 1, ".2f
         ("skate_p50", "skate cm P50", 100, ".1f"), ("skate_p90", "skate cm P90", 100, ".1f"),
         ("abs_offset_p50", "abs offset cm P50", 100, ".1f"), ("abs_offset_p90", "abs offset cm P90", 100, ".1f"),
         ("offset_p10", "offset cm P10", 100, ".1f"),
+        ("abs_low_offset_p50", "abs offset of the foot's lowest point cm P50", 100, ".1f"),
+        ("abs_low_offset_p90", "abs offset of the foot's lowest point cm P90", 100, ".1f"),
+        ("low_offset_p10", "offset of the foot's lowest point cm P10", 100, ".1f"),
         ("landing_decel_p50", "landing decel m/s² P50", 1, ".1f"),
         ("landing_decel_p90", "landing decel m/s² P90", 1, ".1f"),
         ("landing_vdecel_p50", "landing normal decel m/s² P50", 1, ".1f"),
@@ -35,30 +38,48 @@ ROWS = (("stances", "stances", 1, "d"), ("stance_s_p50", "stance s P50", 1, ".2f
         ("jitter_rms", "jitter mm RMS", 1000, ".2f"), ("cadence", "treads / s (median clip)", 1, ".2f"))
 
 
+def lowest_points(motion) -> np.ndarray:
+    """(T, 2) height of the lowest point of each foot's collision proxies (left, right)."""
+    from terrainforge.params import PipelineParams
+    from terrainforge.robot import load_robot
+    from terrainforge.stages.evidence import foot_geoms, sole_height
+    from terrainforge.stages.replay import replay
+    global _MODEL
+    if _MODEL is None:
+        _MODEL = load_robot()
+    rep = replay(motion, _MODEL, PipelineParams().replay)
+    return np.stack([sole_height(rep, foot_geoms(rep, f)) for f in ("left_foot", "right_foot")], axis=1)
+
+
+_MODEL = None
+
+
 def real_stats(folder: Path) -> list[dict]:
     from terrainforge.loaders import load_motion
     supports = json.loads((folder / "supports.json").read_text())
     out = []
     for name, s in sorted(supports.items()):
         m = load_motion(folder / f"{name}.npz")
-        out.append(clip_statistics(m.qpos, m.fps, s["supports"], s["floor_z"]))
+        out.append(clip_statistics(m.qpos, m.fps, s["supports"], s["floor_z"], lowest_points(m)))
     return out
 
 
 def synth_stats(seeds: int, artefacts: bool, family: str = "stairs_up") -> list[dict]:
     from terrainforge.synth.artefacts import ArtefactParams, apply_artefacts
-    from terrainforge.synth.families import FAMILIES, SynthError
+    from terrainforge.bench.scenes import families, synth_errors
+    family_of, errors = families()[family], synth_errors()
     out, seed = [], 0
     while len(out) < seeds:
         try:
-            motion, terrain = FAMILIES[family].generate(seed)
-        except SynthError:
+            motion, terrain = family_of.generate(seed)
+        except errors:
             seed += 1
             continue
         if artefacts:
             rng = np.random.default_rng([seed, zlib.crc32(b"artefacts")])
             motion, terrain, _ = apply_artefacts(motion, terrain, ArtefactParams.sample(rng, "stairs"), rng)
-        out.append(clip_statistics(motion.qpos, motion.fps, terrain_supports(terrain), terrain.floor_z))
+        out.append(clip_statistics(motion.qpos, motion.fps, terrain_supports(terrain), terrain.floor_z,
+                                   lowest_points(motion)))
         seed += 1
     return out
 
@@ -66,6 +87,7 @@ def synth_stats(seeds: int, artefacts: bool, family: str = "stairs_up") -> list[
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--family", default="stairs_up", help="synthetic family beside the real clips")
     ap.add_argument("--real", default=str(ROOT.parent / "shared" / "data" / "terrain_real" / "crisp_stairs"))
     args = ap.parse_args()
     columns = {}
@@ -74,8 +96,8 @@ def main() -> None:
         columns["real CRISP stairs"] = summarize(real_stats(real))
     else:
         print(f"{real}: no supports.json, real column left out", file=sys.stderr)
-    columns["stairs_up clean"] = summarize(synth_stats(args.seeds, False))
-    columns["stairs_up + artefacts"] = summarize(synth_stats(args.seeds, True))
+    columns[f"{args.family} clean"] = summarize(synth_stats(args.seeds, False, args.family))
+    columns[f"{args.family} + artefacts"] = summarize(synth_stats(args.seeds, True, args.family))
     print("| statistic | " + " | ".join(columns) + " |")
     print("|---|" + "---|" * len(columns))
     for key, label, scale, fmt in ROWS:

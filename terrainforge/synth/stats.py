@@ -9,7 +9,9 @@ clip at 50 fps:
   rule `supports.json` of the real stair clips was made with) lasting >= `MIN_STANCE` (0.1 s);
 - stance figures: duration, height drift (peak-to-peak sole height over the stance), skate
   (largest horizontal distance from the stance's first position), offset (sole height minus the
-  true top under it, when the surface is known);
+  true top under it, when the surface is known; with the lowest point of each foot's collision
+  proxies given, also `low_offset`, that point's median height over the top: a pitched foot
+  resting on its toe or heel floats at its centre but not there);
 - landing figures: peak deceleration of the sole speed over the `LANDING_WINDOW` (0.2 s) before
   a stance starts, the peak upward acceleration of the sole height over that window (the normal
   deceleration a contact detector looks for: the planner's landings have a sharp one, real feet
@@ -76,8 +78,9 @@ def terrain_supports(terrain) -> list[dict]:
 
 
 def clip_statistics(qpos: np.ndarray, fps: float, supports: list[dict] | None = None,
-                    floor_z: float = 0.0) -> dict:
-    """Per-clip lists of stance / landing figures (see the module doc) and scalar summaries."""
+                    floor_z: float = 0.0, lowest: np.ndarray | None = None) -> dict:
+    """Per-clip lists of stance / landing figures (see the module doc) and scalar summaries.
+    `lowest` (T, 2): height of the lowest point of each foot's (left, right) collision proxies."""
     from terrainforge.synth.check import sole_points
     soles = sole_points(np.asarray(qpos, float)).transpose(1, 0, 2)     # (T, 2, 3)
     sts = stances(soles, fps)
@@ -87,7 +90,7 @@ def clip_statistics(qpos: np.ndarray, fps: float, supports: list[dict] | None = 
     smooth = savgol_filter(soles[..., 2], 9, 2, axis=0)
     accel_z = savgol_filter(soles[..., 2], 7, 2, deriv=2, delta=1 / fps, axis=0)
     dur, drift, skate, offset, decel, pre_speed, jitter, levels = [], [], [], [], [], [], [], []
-    vdecel = []
+    vdecel, low_offset = [], []
     w = int(round(LANDING_WINDOW * fps))
     for s in sts:
         p = soles[s.first:s.last + 1, s.foot]
@@ -98,12 +101,14 @@ def clip_statistics(qpos: np.ndarray, fps: float, supports: list[dict] | None = 
         if supports is not None:
             top = surface_under(p[:, :2], supports, floor_z)
             offset.append(float(np.median(p[:, 2] - top)))
+            if lowest is not None:
+                low_offset.append(float(np.median(lowest[s.first:s.last + 1, s.foot] - top)))
             levels.append((s.first, float(np.median(top))))
         if s.first >= w:
             decel.append(float(-dspeed[s.first - w:s.first + 1, s.foot].min()))
             vdecel.append(float(accel_z[s.first - w:s.first + 1, s.foot].max()))
             pre_speed.append(float(speed[s.first - int(round(0.1 * fps)), s.foot]))
-    out = {"stance_s": dur, "drift": drift, "skate": skate, "offset": offset, "landing_decel": decel, "landing_vdecel": vdecel,
+    out = {"stance_s": dur, "drift": drift, "skate": skate, "offset": offset, "low_offset": low_offset, "landing_decel": decel, "landing_vdecel": vdecel,
            "pre_landing_speed": pre_speed, "jitter_rms": float(np.sqrt(np.mean(np.square(jitter)))) if jitter else float("nan"),
            "cadence": _cadence(levels, floor_z, fps), "min_sole": float(soles[..., 2].min() - floor_z)}
     return out
@@ -139,11 +144,14 @@ def summarize(per_clip: list[dict]) -> dict[str, float]:
         return float(np.percentile(a, p)) if len(a) else float("nan")
     dur, drift, skate, off = pool("stance_s"), pool("drift"), pool("skate"), pool("offset")
     dec, pre, vdec = pool("landing_decel"), pool("pre_landing_speed"), pool("landing_vdecel")
+    low = np.array([v for c in per_clip for v in c.get("low_offset", [])], float)
     cad = np.array([c["cadence"] for c in per_clip], float)
     return {"stances": int(len(dur)), "stance_s_p50": q(dur, 50), "drift_p50": q(drift, 50), "drift_p90": q(drift, 90),
             "skate_p50": q(skate, 50), "skate_p90": q(skate, 90),
             "abs_offset_p50": q(np.abs(off), 50), "abs_offset_p90": q(np.abs(off), 90),
             "offset_p10": q(off, 10), "offset_p90": q(off, 90),
+            "abs_low_offset_p50": q(np.abs(low), 50), "abs_low_offset_p90": q(np.abs(low), 90),
+            "low_offset_p10": q(low, 10),
             "landing_decel_p50": q(dec, 50), "landing_decel_p90": q(dec, 90),
             "landing_vdecel_p50": q(vdec, 50), "landing_vdecel_p90": q(vdec, 90), "pre_landing_speed_p50": q(pre, 50),
             "jitter_rms": float(np.nanmedian([c["jitter_rms"] for c in per_clip])),
