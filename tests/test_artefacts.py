@@ -266,7 +266,7 @@ def test_a_seat_clip_can_end_seated():
             break
         except SynthError:
             continue
-    params = ArtefactParams(end_on_support=True, end_after=0.3, offset=0.0, drift=0.0, skate=0.0, glide=0.0,
+    params = ArtefactParams(end_on_support=True, end_after=0.3, offset=0.0, near=0.0, drift=0.0, skate=0.0, glide=0.0,
                             jitter=0.0, joint_jitter=0.0, fps=50.0)
     art, tart, clean = apply_artefacts(motion, terrain, params, np.random.default_rng(0))
     sit = terrain.meta["seated_frames"][0]

@@ -56,11 +56,11 @@ class ArtefactParams:
     draws each in its range. Ranges are checked on entry (`ValueError` names the field)."""
 
     offset: float = 0.04        # m, max |sole offset| of a far-off stance (each draws U(offset_min, offset)); 0-0.05
-    float_share: float = 1.0    # share of stances that are far off (the rest lie within `near`); 0-1
+    float_share: float = 0.2    # share of stances that are far off (the rest lie within `near`); 0-1
     near: float = 0.01          # m, max |offset| of the other stances (each draws U(-near, near)); 0-0.02
     offset_min: float = 0.0     # m; 0-offset
     sink_share: float = 0.25    # share of stances below the surface (the rest float); 0-1
-    height_scale: float = 0.05  # offset added per metre of support height above the floor; 0-0.1
+    height_scale: float = 0.01  # offset added per metre of support height above the floor; 0-0.1
     drift: float = 0.02         # m, max height drift over a stance; 0-0.03
     skate: float = 0.025        # m, max horizontal slide over a stance; 0-0.03
     glide: float = 0.2          # s the last part of a swing is stretched over; 0-0.3
