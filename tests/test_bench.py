@@ -325,6 +325,12 @@ def test_synthetic_truth_scored_like_a_real_clip():
     assert (scored["found2"], scored["found5"], scored["spurious"]) == (0, 1, 0)
 
 
+def test_artefacted_family_scores_the_clean_family_instances():
+    from terrainforge.bench.run import scene_seed
+    assert scene_seed(0, "stairs_up+art", 3, 1) == scene_seed(0, "stairs_up", 3, 1)
+    assert scene_seed(0, "stairs_up", 3) != scene_seed(0, "stairs_up", 4) != scene_seed(0, "stairs_down", 4)
+
+
 # ------------------------------------------------------------------------- end to end
 def test_bench_quick_one_family_end_to_end(tmp_path):
     runner = CliRunner()

@@ -112,16 +112,23 @@ def _model():
     return _MODEL
 
 
+def scene_seed(seed: int, family: str, index: int, attempt: int = 0) -> int:
+    """Generator seed of one instance; `<name>+art` scores the very instances of `<name>` (paired
+    clean / artefacted figures), the examples are served by index."""
+    from terrainforge.bench.scenes import instance_seed
+    return index if family == "examples" else instance_seed(seed, family.removesuffix(ART), index, attempt)
+
+
 def _scene_task(family: str, index: int, seed: int, pen_stride: int, bparams: BaselineParams,
                 keep_rasters: bool = False):
     from terrainforge.bench.evaluate import evaluate_scene
-    from terrainforge.bench.scenes import ExampleFamily, SceneError, families, instance_seed, synth_errors
+    from terrainforge.bench.scenes import ExampleFamily, SceneError, families, synth_errors
     fam = ExampleFamily() if family == "examples" else families()[family.removesuffix(ART)]
     errors = synth_errors()
     start = time.perf_counter()
     reasons = []
     for attempt in range(1 if family == "examples" else MAX_ATTEMPTS):
-        s = index if family == "examples" else instance_seed(seed, family, index, attempt)
+        s = scene_seed(seed, family, index, attempt)
         try:
             motion, terrain, clean = generate_instance(fam, family, s)
         except errors as error:
