@@ -162,13 +162,15 @@ class ClimbStairsParams:
     trail_fwd: float = -0.2
     trail_carry: float = 0.7
     toe_off: float = 0.2      # heel-rise pitch (rad) of a foot leaving a tread
+    tempo: float = 1.0        # time scale of every weight shift and swing (1: the example clip's)
 
     @classmethod
     def sample(cls, rng) -> "ClimbStairsParams":
         rng = _rng(rng)
         return cls(steps=int(rng.integers(2, 5)), rise=float(rng.uniform(0.10, 0.16)),
                    run=float(rng.uniform(0.28, 0.34)), width=float(rng.uniform(0.6, 1.2)),
-                   landing_depth=float(rng.uniform(0.45, 0.8)), distance=float(rng.uniform(0.4, 0.6)))
+                   landing_depth=float(rng.uniform(0.45, 0.8)), distance=float(rng.uniform(0.4, 0.6)),
+                   tempo=float(rng.uniform(0.55, 0.75)))
 
     def boxes(self) -> list[Box]:
         out = []
@@ -191,7 +193,9 @@ def climb_stairs(params: ClimbStairsParams | None = None, rng=None) -> tuple[np.
     w = _jit(rng, STANCE_HALF_WIDTH, 0.05)
     left, right = _feet(0.0, half_width=w)
     tl = Timeline(terrain, left, right, toe_off=p.toe_off)
-    sw, sh = _jit(rng, 0.75), _jit(rng, 0.45)
+    # real step-to climbers take 0.6-0.9 s a step (CRISP stairs: 1.6 treads/s with alternating feet);
+    # the example's 1.2 s a step gave 0.4 treads/s and 1.7 s stances
+    sw, sh = _jit(rng, 0.75) * p.tempo, _jit(rng, 0.45) * p.tempo
     tl.hold(_jit(rng, 0.8))
     # floor: right (trailing) foot back from the first riser, left closer
     x_trail = p.distance - FOOT_HALF_LENGTH - 0.22
