@@ -160,3 +160,15 @@ def test_example_regeneration_full(name):
     qpos, _ = make_examples.make_clip(name)
     stored, _ = _example(name)
     assert np.abs(qpos.astype(np.float32) - stored).max() < 1e-6
+
+
+def test_sampled_climb_stairs_steps_faster_than_the_example():
+    """The bench's climb_stairs instances step at 0.55-0.75 of the example's timing (real step-to
+    climbers take 0.6-0.9 s a step); the example keeps tempo 1, and its plan is the longer one."""
+    from terrainforge.synth.motions import ClimbStairsParams, climb_stairs
+    tempos = [ClimbStairsParams.sample(np.random.default_rng(s)).tempo for s in range(20)]
+    assert ClimbStairsParams().tempo == 1.0 and all(0.55 <= t <= 0.75 for t in tempos)
+    slow, _ = climb_stairs(ClimbStairsParams(steps=2), np.random.default_rng(0))
+    fast, _ = climb_stairs(ClimbStairsParams(steps=2, tempo=0.6), np.random.default_rng(0))
+    moving = (len(slow) - 0.8 * 50 - 1.3 * 50) * 0.6 + 0.8 * 50 + 1.3 * 50    # holds are not scaled
+    assert abs(len(fast) - moving) < 0.1 * len(slow)
