@@ -527,6 +527,14 @@ def show_table(report: dict, console) -> None:
         previous = row[0]
         table.add_row(*row)
     console.print(table)
+    support = support_rows(report)
+    if support:
+        real_style = Table(title="synthetic scenes scored like the real clips (support recall, precision)")
+        for name in SUPPORT_HEADER:
+            real_style.add_column(name, justify="left" if name == "family" else "right", no_wrap=name == "family")
+        for row in support:
+            real_style.add_row(*row)
+        console.print(real_style)
     if report["flat"]["clips"]:
         flat = Table(title="real flat clips: false raised support, area m² / components")
         for name in ["clip", "s", *METHODS]:
