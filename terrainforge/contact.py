@@ -16,12 +16,20 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d
 from scipy.signal import savgol_filter
 
 from terrainforge.geometry import point_segment_distance
+from terrainforge.kernels import onset_terms, relative_to_carrier, state_machine
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, in_group
 from terrainforge.replay import Replay
+
+
+# (frame, sample) pairs whose rest points are computed at once: about 300 bytes of temporaries
+# each, so a stance group holds 60 MB however long the clip (it changes no result)
+REST_PAIRS = 200_000
+# samples of one proxy processed at once: a few (T, SAMPLE_CHUNK, 3) float32 arrays (12 MB a
+# minute of 50 Hz motion each); results do not depend on it
+SAMPLE_CHUNK = 64
 
 
 @dataclass(frozen=True)
@@ -91,8 +99,7 @@ class ContactParams:
     Seat contacts still open at the last frame are kept when they last min_duration: their true
     length is unknown (a seat reached in the clip's last second), and seat_min_duration is there to
     reject pauses that end (the bottom of a squat). Hands keep carried_min_duration: a clip that ends
-    in a held pose stops its arms mid-air.
-    chunk: samples processed at once (memory bound: T x chunk x 3 floats a few times)."""
+    in a held pose stops its arms mid-air."""
 
     smoothing_window: float = 0.14
     polyorder: int = 2
@@ -183,77 +190,42 @@ def kinematics(pos: np.ndarray, fps: float, params: ContactParams):
 
 def contact_onsets(vel: np.ndarray, acc, nrm: np.ndarray, fps: float,
                    params: ContactParams, decel=None) -> tuple[np.ndarray, np.ndarray]:
-    """(start allowed, tangential speed), both (T, K): still now, and an impact in the recent past.
+    """(start allowed, tangential speed), both (T, K): still now, and an impact in the recent past
+    (a deceleration along the outward normal, aligned with it, within the last decel_window).
     `acc` is the acceleration the impact test reads (relative to the root for carried links), or
     a tuple of such measures with a tuple of thresholds `decel`: the impact must then show in
     every one of them."""
-    v_n = np.einsum("tki,tki->tk", vel, nrm)
-    tangent = vel - v_n[..., None] * nrm
-    v_t = np.sqrt((tangent * tangent).sum(axis=-1))      # what linalg.norm computes, without its checks
-    still = (np.abs(v_n) < params.still_normal_speed) & (v_t < params.still_tangent_speed)
-    width = max(1, int(round(params.decel_window * fps)))
     measures = acc if isinstance(acc, tuple) else (acc,)
     limits = decel if isinstance(decel, tuple) else (params.decel if decel is None else decel,) * len(measures)
-    start = still
-    for a, limit in zip(measures, limits):
-        a_n = np.einsum("tki,tki->tk", a, nrm)
-        aligned = -a_n >= params.decel_alignment * np.sqrt((a * a).sum(axis=-1))
-        # maximum over [t - width + 1, t]: a trailing window
-        recent = maximum_filter1d(np.where(aligned, -a_n, 0.0), size=width, axis=0,
-                                  origin=(width - 1) // 2, mode="nearest")
-        start = start & (recent > limit)
-    return start, v_t
+    width = max(1, int(round(params.decel_window * fps)))
+    return onset_terms(vel, nrm, measures, limits, width, params.still_normal_speed,
+                       params.still_tangent_speed, params.decel_alignment)
 
 
 def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
-                      params: ContactParams, block: int = 128) -> list[tuple[int, int, int]]:
-    """Contact spans (sample column, first frame, last frame) from per-frame start and end tests.
+                      params: ContactParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Contact spans (sample column, first frame, last frame), three (P,) arrays by column then start.
 
     Per column: a contact starts at the first allowed frame, anchors there, and ends at the first
-    later frame that drifts or slides too far (searched a block of frames at a time); the next one
-    may start at that very frame."""
-    T, K = start_ok.shape
-    max_d2 = params.max_displacement ** 2
-    spans: list[tuple[int, int, int]] = []
-    for k in np.flatnonzero(start_ok.any(axis=0)):
-        starts = np.flatnonzero(start_ok[:, k])
-        t = int(starts[0])
-        while True:
-            anchor = smooth[t, k]
-            end, lo = T, t + 1
-            while lo < T:
-                hi = min(T, lo + block)
-                drift = np.sum((smooth[lo:hi, k] - anchor) ** 2, axis=1)
-                over = (drift > max_d2) | (v_t[lo:hi, k] > params.slide_speed)
-                if over.any():
-                    end = lo + int(np.argmax(over))
-                    break
-                lo = hi
-            spans.append((int(k), t, end - 1))
-            later = starts[np.searchsorted(starts, end):]
-            if end >= T or len(later) == 0:
-                break
-            t = int(later[0])
-    return spans
-
-
-def geom_kinematics(replay: Replay, params: ContactParams):
-    """Savitzky-Golay smoothed pose, and its first and second derivatives, of every proxy that
-    carries samples: (T, G, 12) arrays of position and flattened rotation. The filter is linear
-    and a sample is an affine function of its proxy's pose, so filtering the G poses gives every
-    sample's smoothed position, velocity and acceleration without filtering S trajectories."""
-    T, G = replay.geom_pos.shape[:2]
-    pose = np.concatenate([replay.geom_pos, replay.geom_rot.reshape(T, G, 9)], axis=2)
-    return kinematics(pose, replay.fps, params)
+    later frame that drifts or slides too far; the next one may start at that very frame."""
+    return state_machine(smooth, start_ok, v_t, params.max_displacement, params.slide_speed)
 
 
 def _at(pose: np.ndarray, local: np.ndarray, translate: bool) -> np.ndarray:
     """(T, n, 3) world vectors of local points (translate) or directions under a (T, 12) pose."""
-    # one (3T, 3) @ (3, n) product instead of T stacked 3x3 ones: the same float32 dot products
-    T = pose.shape[0]
-    rot = pose[:, 3:].astype(np.float32).reshape(T * 3, 3)
-    out = (rot @ local.T.astype(np.float32)).reshape(T, 3, -1).transpose(0, 2, 1)
-    return out + pose[:, None, :3].astype(np.float32) if translate else out
+    # one (3T, 3) @ (3, n) float32 product instead of T stacked 3x3 ones; points take the
+    # translation as a fourth column against a local 1 (BLAS adds it as the last step of each dot
+    # product, as a separate addition would: measured bit-identical, one pass over the result fewer)
+    T, n = pose.shape[0], len(local)
+    if not translate:
+        rot = pose[:, 3:].astype(np.float32).reshape(T * 3, 3)
+        return (rot @ local.T.astype(np.float32)).reshape(T, 3, n).transpose(0, 2, 1)
+    rot = np.empty((T, 3, 4), np.float32)
+    rot[:, :, :3] = pose[:, 3:].reshape(T, 3, 3)
+    rot[:, :, 3] = pose[:, :3]
+    ones = np.ones((n, 4), np.float32)
+    ones[:, :3] = local
+    return (rot.reshape(T * 3, 4) @ ones.T).reshape(T, 3, n).transpose(0, 2, 1)
 
 
 def carrier_geoms(replay: Replay, params: ContactParams) -> dict[int, int]:
@@ -273,14 +245,6 @@ def carrier_geoms(replay: Replay, params: ContactParams) -> dict[int, int]:
                     out[li] = geoms[0]
             break
     return out
-
-
-def carried_acceleration(smooth: np.ndarray, smooth_pose: np.ndarray, acc_pose: np.ndarray) -> np.ndarray:
-    """(T, K, 3) acceleration that points at `smooth` (T, K, 3) would have if rigidly attached, at
-    each frame, to the body whose smoothed pose and its second derivative are (T, 12)."""
-    origin, rot = smooth_pose[:, :3], smooth_pose[:, 3:].reshape(-1, 3, 3)
-    local = np.einsum("tji,tkj->tki", rot, smooth - origin[:, None, :])     # R^T (p - o)
-    return acc_pose[:, None, :3] + np.einsum("tij,tkj->tki", acc_pose[:, 3:].reshape(-1, 3, 3), local)
 
 
 def rest_points(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray,
@@ -372,7 +336,7 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
         rel = centres[f] - (centres[others[0]] if others else 0.0)
         sole = sole_height(replay, foot_geoms(replay, f))
         accepted, prev_end, prev_ok, prev_level = [], None, False, np.nan
-        for _, a, b in run_state_machine(smooth, still[:, None], speed, machine):
+        for a, b in zip(*(x.tolist() for x in run_state_machine(smooth, still[:, None], speed, machine)[1:])):
             level = float(np.median(sole[a:b + 1]))
             if prev_end is None:
                 ok = True                       # the foot's first stance
@@ -386,6 +350,36 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
             prev_end, prev_ok, prev_level = b, ok, level
         out[f] = accepted
     return out
+
+
+def stance_groups(spans, samples: int, pairs: int) -> list[list[tuple[int, int]]]:
+    """Consecutive stances (first, last frame) grouped so that a group holds at most `pairs`
+    (frame, sample) pairs (a single longer stance is a group of its own)."""
+    groups, size = [], pairs + 1
+    for a, b in spans:
+        n = (b - a + 1) * samples
+        if size + n > pairs:
+            groups.append([])
+            size = 0
+        groups[-1].append((a, b))
+        size += n
+    return groups
+
+
+def stance_means(replay: Replay, g: int, spans, local: np.ndarray, nrm: np.ndarray,
+                 params: ContactParams) -> tuple[list, list]:
+    """Per stance (first, last frame) of proxy g, the mean over its frames of each sample's rest
+    point (n, K, 3) and of its normal's z (n, K), float32 as the normals (T, K, 3): one rest-point
+    call for all the stances; each mean is a mean over axis 0 of its own frames, as before the
+    batching (np.add.reduceat over a 3-D array adds in another order)."""
+    first, last = (np.array(c) for c in zip(*spans))
+    frames, offsets = span_frames(first, last)
+    K = len(local)
+    rest = rest_points(replay, g, np.repeat(frames, K), np.tile(local, (len(frames), 1)),
+                       params.rest_min_cos, params.rest_reach).reshape(len(frames), K, 3)
+    up = nrm[frames, :, 2]
+    pieces = list(zip(offsets[:-1], offsets[1:]))
+    return [rest[i:j].mean(axis=0) for i, j in pieces], [up[i:j].mean(axis=0) for i, j in pieces]
 
 
 def inside_ankle(replay: Replay, g: int, local: np.ndarray, link: str, params: ContactParams) -> np.ndarray:
@@ -405,88 +399,128 @@ def inside_ankle(replay: Replay, g: int, local: np.ndarray, link: str, params: C
 
 
 def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> Contacts:
-    """The contact point cloud of a replayed clip, one proxy's samples at a time."""
+    """The contact point cloud of a replayed clip, one proxy's samples at a time (at most
+    SAMPLE_CHUNK of them: memory stays a few (T, SAMPLE_CHUNK, 3) arrays however many a proxy has)."""
     T, fps = replay.num_frames, replay.fps
     if T < 3:
         return empty_contacts(replay.link_names)
-    lowest = replay.samples_at(0)[:, 2].min()
-    min_frames = int(np.ceil(params.min_duration * fps))
-    carried_frames = int(np.ceil(params.carried_min_duration * fps))
-    seat_frames = int(np.ceil(params.seat_min_duration * fps))
-    _, _, root_acc = kinematics(replay.root_pos[:, None, :], fps, params)
-    carried_link = np.array([any(n.endswith(k) for k in params.carried_links) for n in replay.link_names], bool)
-    seat_link = np.array([any(n.endswith(k) for k in params.seat_links) for n in replay.link_names], bool)
-    carrier_of = carrier_geoms(replay, params)
-    smooth_pose, vel_pose, acc_pose = geom_kinematics(replay, params)
-    raw_pose = np.concatenate([replay.geom_pos, replay.geom_rot.reshape(T, -1, 9)], axis=2)
-    stances = foot_stances(replay, params)
-    soles = {f: sole_height(replay, foot_geoms(replay, f)) for f in stances}
-    rows = []
+    clip = ClipEvidence.of(replay, params)
+    blocks = []     # position, normal, link, sample, first, last, rest of each chunk's contacts
     for g in np.unique(replay.sample_geom):
-        index = np.flatnonzero(replay.sample_geom == g)
-        local, local_n = replay.sample_local[index], replay.normal_local[index]
-        smooth = _at(smooth_pose[:, g], local, True)
-        vel = _at(vel_pose[:, g], local, True)
-        acc = _at(acc_pose[:, g], local, True)
-        nrm = _at(raw_pose[:, g], local_n, False)
-        link = replay.sample_link[index[0]]
-        carried = carried_link[link]
-        decel = params.seat_decel if seat_link[link] else params.decel
-        if carried:
-            carrier = carrier_of.get(link, -1)
-            relative = acc - root_acc.astype(np.float32)
-            if carrier < 0 or carrier == g:
-                acc, decel = relative, params.carried_decel
-            else:
-                acc = (relative, acc - carried_acceleration(smooth, smooth_pose[:, carrier],
-                                                            acc_pose[:, carrier]).astype(np.float32))
-                decel = (params.carried_decel, params.carrier_decel)
-        start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
-        start_ok &= ~inside_ankle(replay, g, local, replay.link_names[link], params)[None, :]
-        first = _at(raw_pose[:1, g], local, True)[0]
-        supporting = first[:, 2] < lowest + params.initial_band
-        start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)
-        shortest = carried_frames if carried else (seat_frames if seat_link[link] else min_frames)
-        spans = [(k, a, b) for k, a, b in run_state_machine(smooth, start_ok, v_t, params)
-                 if b - a + 1 >= (min_frames if b == T - 1 and seat_link[link] else shortest)]
-        name = replay.link_names[link]
-        stance_rows = []
-        for a, b in stances.get(name, ()):
-            # the foot's samples that would rest on its lowest level stand for the whole stance (a
-            # retargeted foot may stand pitched, even on its tip); impact spans of theirs within it
-            # go (a rolling foot's, with tilted mean normals)
-            level = float(np.median(soles[name][a:b + 1]))
-            K = len(local)
-            rest = rest_points(replay, g, np.repeat(np.arange(a, b + 1), K), np.tile(local, (b - a + 1, 1)),
-                               params.rest_min_cos, params.rest_reach).reshape(b - a + 1, K, 3).mean(axis=0)
-            low = (rest[:, 2] <= level + params.sole_band) & (nrm[a:b + 1].mean(axis=0)[:, 2] < 0.5)
-            sole = set(np.flatnonzero(low).tolist())
-            spans = [(k, a2, b2) for k, a2, b2 in spans if not (k in sole and a2 <= b and b2 >= a)]
-            stance_rows += [(k, a, b, rest[k]) for k in sorted(sole)]
-        if spans:
-            ks, firsts, lasts = (np.array(c) for c in zip(*spans))
-            frames, offsets = span_frames(firsts, lasts)
-            length = (lasts - firsts + 1)[:, None]
-            column = np.repeat(ks, lasts - firsts + 1)
-            # per-span means as segment sums in frame order, as mean(axis=0) adds them
-            mean = lambda x: np.add.reduceat(x, offsets[:-1], axis=0, dtype=np.float64) / length  # noqa: E731
-            rests = mean(rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach))
-            positions, normals = mean(smooth[frames, column]), mean(nrm[frames, column])
-            for i, (k, a, b) in enumerate(spans):
-                n = normals[i]
-                rows.append((positions[i], n / max(np.sqrt(n @ n), 1e-9),
-                             replay.sample_link[index[k]], index[k], a, b, rests[i]))
-        # a stance bears weight: its support faces up and lies where the foot rests
-        rows += [(r, np.array([0.0, 0.0, -1.0]), replay.sample_link[index[k]], index[k], a, b, r)
-                 for k, a, b, r in stance_rows]
-    if not rows:
+        poses = proxy_kinematics(replay, g, params)
+        in_geom = np.flatnonzero(replay.sample_geom == g)
+        for i in range(0, len(in_geom), SAMPLE_CHUNK):
+            blocks += proxy_contacts(replay, g, in_geom[i:i + SAMPLE_CHUNK], poses, clip, params)
+    if sum(len(b[0]) for b in blocks) == 0:
         return empty_contacts(replay.link_names)
-    rows.sort(key=lambda r: (r[3], r[4]))  # by sample, then start
-    return Contacts(
-        position=np.array([r[0] for r in rows]), normal=np.array([r[1] for r in rows]),
-        link=np.array([r[2] for r in rows], int), sample=np.array([r[3] for r in rows], int),
-        first_frame=np.array([r[4] for r in rows], int), last_frame=np.array([r[5] for r in rows], int),
-        link_names=replay.link_names, rest_position=np.array([r[6] for r in rows]))
+    position, normal, link, sample, first, last, rest = (np.concatenate(c) for c in zip(*blocks))
+    order = np.lexsort((first, sample))     # by sample, then start (no two contacts share both)
+    return Contacts(position=position[order], normal=normal[order], link=link[order].astype(int),
+                    sample=sample[order].astype(int), first_frame=first[order].astype(int),
+                    last_frame=last[order].astype(int), link_names=replay.link_names,
+                    rest_position=rest[order])
+
+
+@dataclass(frozen=True)
+class ClipEvidence:
+    """What every proxy's contacts read from the whole clip: the lowest sample at the first frame,
+    the root's acceleration, link roles, carriers (with their smoothed pose and its second
+    derivative, (T, 12) each) and the feet's stances and sole heights."""
+
+    lowest: float
+    root_acc: np.ndarray
+    carried_link: np.ndarray
+    seat_link: np.ndarray
+    carrier_of: dict
+    carrier_pose: dict
+    stances: dict
+    soles: dict
+
+    @classmethod
+    def of(cls, replay: Replay, params: ContactParams) -> "ClipEvidence":
+        names = replay.link_names
+        carrier_of = carrier_geoms(replay, params)
+        stances = foot_stances(replay, params)
+        return cls(lowest=replay.samples_at(0)[:, 2].min(),
+                   root_acc=kinematics(replay.root_pos[:, None, :], replay.fps, params)[2],
+                   carried_link=np.array([any(n.endswith(k) for k in params.carried_links) for n in names], bool),
+                   seat_link=np.array([any(n.endswith(k) for k in params.seat_links) for n in names], bool),
+                   carrier_of=carrier_of,
+                   carrier_pose={c: proxy_kinematics(replay, c, params)[0:3:2]
+                                 for c in set(carrier_of.values()) if c >= 0},
+                   stances=stances, soles={f: sole_height(replay, foot_geoms(replay, f)) for f in stances})
+
+
+def proxy_kinematics(replay: Replay, g: int, params: ContactParams) -> tuple[np.ndarray, ...]:
+    """Smoothed pose, its first and second derivatives and the raw pose of proxy g, (T, 12) each
+    (position, flattened rotation). The filter is linear and a sample is an affine function of its
+    proxy's pose, so filtering the pose gives every sample's smoothed position, velocity and
+    acceleration without filtering each sample's trajectory."""
+    T = replay.num_frames
+    raw = np.concatenate([replay.geom_pos[:, g], replay.geom_rot[:, g].reshape(T, 9)], axis=1)
+    return (*kinematics(raw, replay.fps, params), raw)
+
+
+def proxy_contacts(replay: Replay, g: int, index: np.ndarray, poses: tuple, clip: ClipEvidence,
+                   params: ContactParams) -> list[tuple]:
+    """Contacts of the samples `index` (all on proxy g) as blocks of (position, normal, link,
+    sample, first, last, rest) arrays: impact contacts, and the stances of a foot's sole samples."""
+    T, fps = replay.num_frames, replay.fps
+    smooth_pose, vel_pose, acc_pose, raw_pose = poses
+    local, local_n = replay.sample_local[index], replay.normal_local[index]
+    smooth = _at(smooth_pose, local, True)
+    vel = _at(vel_pose, local, True)
+    acc = _at(acc_pose, local, True)
+    nrm = _at(raw_pose, local_n, False)
+    link = replay.sample_link[index[0]]
+    carried, seat = clip.carried_link[link], clip.seat_link[link]
+    decel = params.seat_decel if seat else params.decel
+    if carried:
+        carrier = clip.carrier_of.get(link, -1)
+        relative = acc - clip.root_acc.astype(np.float32)
+        if carrier < 0 or carrier == g:
+            acc, decel = relative, params.carried_decel
+        else:
+            acc = (relative, relative_to_carrier(acc, smooth, *clip.carrier_pose[carrier]))
+            decel = (params.carried_decel, params.carrier_decel)
+    start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
+    del vel, acc
+    start_ok &= ~inside_ankle(replay, g, local, replay.link_names[link], params)[None, :]
+    first = _at(raw_pose[:1], local, True)[0]
+    supporting = first[:, 2] < clip.lowest + params.initial_band
+    start_ok[0] |= supporting & (v_t[0] < params.still_tangent_speed)
+    min_frames = int(np.ceil(params.min_duration * fps))
+    shortest = int(np.ceil((params.carried_min_duration if carried else
+                            params.seat_min_duration if seat else params.min_duration) * fps))
+    ks, firsts, lasts = run_state_machine(smooth, start_ok, v_t, params)
+    keep = lasts - firsts + 1 >= np.where((lasts == T - 1) & seat, min_frames, shortest)
+    name = replay.link_names[link]
+    blocks = []
+    for group in stance_groups(clip.stances.get(name, ()), len(local), REST_PAIRS):
+        # the foot's samples that would rest on its lowest level stand for the whole stance (a
+        # retargeted foot may stand pitched, even on its tip); impact spans of theirs within it
+        # go (a rolling foot's, with tilted mean normals)
+        for (a, b), rest, nz in zip(group, *stance_means(replay, g, group, local, nrm, params)):
+            level = float(np.median(clip.soles[name][a:b + 1]))
+            sole = np.flatnonzero((rest[:, 2] <= level + params.sole_band) & (nz < 0.5))
+            keep &= ~(np.isin(ks, sole) & (firsts <= b) & (lasts >= a))
+            # a stance bears weight: its support faces up and lies where the foot rests
+            n = len(sole)
+            blocks.append((rest[sole], np.tile([0.0, 0.0, -1.0], (n, 1)), replay.sample_link[index[sole]],
+                           index[sole], np.full(n, a), np.full(n, b), rest[sole]))
+    ks, firsts, lasts = ks[keep], firsts[keep], lasts[keep]
+    if len(ks):
+        frames, offsets = span_frames(firsts, lasts)
+        length = (lasts - firsts + 1)[:, None]
+        column = np.repeat(ks, lasts - firsts + 1)
+        # per-span means as segment sums in frame order, as mean(axis=0) adds them
+        mean = lambda x: np.add.reduceat(x, offsets[:-1], axis=0, dtype=np.float64) / length  # noqa: E731
+        rests = mean(rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach))
+        positions, normals = mean(smooth[frames, column]), mean(nrm[frames, column])
+        norms = np.array([max(np.sqrt(n @ n), 1e-9) for n in normals])
+        blocks.append((positions, normals / norms[:, None], replay.sample_link[index[ks]], index[ks],
+                       firsts, lasts, rests))
+    return blocks
 
 
 def plausible_supports(contacts: Contacts, params: ContactParams = ContactParams()) -> Contacts:
