@@ -4,7 +4,7 @@ they replace (written out here as the oracle)."""
 import numpy as np
 from scipy.ndimage import maximum_filter1d
 
-from terrainforge.contact import ContactParams, _at, contact_onsets, run_state_machine
+from terrainforge.stages.contact import ContactParams, _at, contact_onsets, run_state_machine
 from terrainforge.kernels import relative_to_carrier, state_machine
 
 FPS = 50.0
