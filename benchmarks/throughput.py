@@ -99,7 +99,8 @@ def long_clip(minutes: float, folder: Path) -> Path:
 
 
 def run_child(path: Path) -> dict:
-    out = subprocess.run([sys.executable, __file__, "--one", str(path)], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, __file__, "--one", str(path), "--real", str(REAL)],
+                         capture_output=True, text=True,
                          env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
     if out.returncode != 0:
         raise SystemExit(f"{path}: {out.stderr.strip().splitlines()[-1] if out.stderr.strip() else out.returncode}")
@@ -111,7 +112,9 @@ def main() -> None:
     parser.add_argument("--one", help=argparse.SUPPRESS)
     parser.add_argument("--clips", nargs="*", help="real clips relative to the real folder (default: all)")
     parser.add_argument("--long-minutes", type=float, default=20.0, help="length of the long clip (0: none)")
+    parser.add_argument("--real", type=Path, default=REAL, help="the real clips (default ../shared/data/motions)")
     args = parser.parse_args()
+    globals()["REAL"] = args.real.resolve()
     if args.one:
         print(json.dumps(one(args.one)))
         return

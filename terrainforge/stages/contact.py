@@ -473,18 +473,32 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, poses: tuple, clip
             blocks.append((rest[sole], np.tile([0.0, 0.0, -1.0], (n, 1)), replay.sample_link[index[sole]],
                            index[sole], np.full(n, a), np.full(n, b), rest[sole]))
     ks, firsts, lasts = ks[keep], firsts[keep], lasts[keep]
-    if len(ks):
-        frames, offsets = span_frames(firsts, lasts)
-        length = (lasts - firsts + 1)[:, None]
-        column = np.repeat(ks, lasts - firsts + 1)
-        # per-span means as segment sums in frame order, as mean(axis=0) adds them
-        mean = lambda x: np.add.reduceat(x, offsets[:-1], axis=0, dtype=np.float64) / length  # noqa: E731
-        rests = mean(rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach))
-        positions, normals = mean(smooth[frames, column]), mean(nrm[frames, column])
-        norms = np.array([max(np.sqrt(n @ n), 1e-9) for n in normals])
-        blocks.append((positions, normals / norms[:, None], replay.sample_link[index[ks]], index[ks],
-                       firsts, lasts, rests))
+    # spans in groups of at most REST_PAIRS frames (a longer span alone): each span's means are
+    # its own segment sums, so the grouping changes no result
+    size = np.cumsum(lasts - firsts + 1)
+    cut = np.searchsorted(size, np.arange(REST_PAIRS, size[-1] if len(size) else 0, REST_PAIRS))
+    for part in np.split(np.arange(len(ks)), np.unique(cut[cut > 0])):
+        if len(part):
+            blocks.append(span_means(replay, g, index, local, smooth, nrm, ks[part], firsts[part],
+                                     lasts[part], params))
     return blocks
+
+
+def span_means(replay: Replay, g: int, index: np.ndarray, local: np.ndarray, smooth: np.ndarray,
+               nrm: np.ndarray, ks: np.ndarray, firsts: np.ndarray, lasts: np.ndarray,
+               params: ContactParams) -> tuple:
+    """One block of contacts of proxy g (position, normal, link, sample, first, last, rest): per
+    span (column ks of `index`, frames firsts..lasts) the mean smoothed position (T, K, 3 arrays
+    `smooth`), the mean normal (of `nrm`) made unit, and the mean rest point."""
+    frames, offsets = span_frames(firsts, lasts)
+    length = (lasts - firsts + 1)[:, None]
+    column = np.repeat(ks, lasts - firsts + 1)
+    # per-span means as segment sums in frame order, as mean(axis=0) adds them
+    mean = lambda x: np.add.reduceat(x, offsets[:-1], axis=0, dtype=np.float64) / length  # noqa: E731
+    rests = mean(rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach))
+    positions, normals = mean(smooth[frames, column]), mean(nrm[frames, column])
+    norms = np.array([max(np.sqrt(n @ n), 1e-9) for n in normals])
+    return (positions, normals / norms[:, None], replay.sample_link[index[ks]], index[ks], firsts, lasts, rests)
 
 
 def plausible_supports(contacts: Contacts, params: ContactParams = ContactParams()) -> Contacts:

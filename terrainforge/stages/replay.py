@@ -31,6 +31,8 @@ CONTACT_LINKS: dict[str, str] = {
     "left_wrist_yaw_link": "left_hand", "right_wrist_yaw_link": "right_hand",
 }
 NON_CONTACT_GEOMS = {"head_collision"}
+# frames replayed into one block of MjData copies (every geom and body: about 10 KB a frame)
+REPLAY_BLOCK = 1024
 # The G1's foot proxies are a 2 cm sole plate; the real foot rises ~6 cm above the sole. These extra
 # capsules (body frame: end, end, radius) fill that volume for the penetration tests only.
 EXTRA_VOLUMES: dict[str, tuple[tuple[tuple[float, float, float], tuple[float, float, float], float], ...]] = {
@@ -160,17 +162,25 @@ def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayP
     extra_body = np.array([e[0] for e in extra], int)
     T = motion.num_frames
     # One mj_kinematics call per frame (~3 us on the G1) is faster than forward kinematics
-    # vectorised over frames in numpy (3x slower, measured); whole-array copies out of MjData,
-    # indexed once after the loop, keep the per-frame Python work to a minimum.
-    geom_xpos, geom_xmat = np.empty((T, model.ngeom, 3)), np.empty((T, model.ngeom, 9))
-    xpos, xmat = np.empty((T, model.nbody, 3)), np.empty((T, model.nbody, 9))
+    # vectorised over frames in numpy (3x slower, measured); whole-array copies out of MjData
+    # into a block of REPLAY_BLOCK frames, indexed once per block, keep the per-frame Python work
+    # to a minimum and memory to the geoms kept (not every visual geom of every frame).
+    pos, rot = np.empty((T, len(geoms), 3)), np.empty((T, len(geoms), 9))
+    body_pos, body_rot = np.empty((T, len(extra_body), 3)), np.empty((T, len(extra_body), 9))
+    block = max(1, min(T, REPLAY_BLOCK))
+    geom_xpos, geom_xmat = np.empty((block, model.ngeom, 3)), np.empty((block, model.ngeom, 9))
+    xpos, xmat = np.empty((block, model.nbody, 3)), np.empty((block, model.nbody, 9))
     qpos, kinematics = data.qpos, mujoco.mj_kinematics
-    for t, q in enumerate(motion.qpos):
-        qpos[:] = q
-        kinematics(model, data)
-        geom_xpos[t], geom_xmat[t], xpos[t], xmat[t] = data.geom_xpos, data.geom_xmat, data.xpos, data.xmat
-    pos, rot = geom_xpos[:, geoms], geom_xmat[:, geoms].reshape(T, -1, 3, 3)
-    body_pos, body_rot = xpos[:, extra_body], xmat[:, extra_body].reshape(T, -1, 3, 3)
+    for start in range(0, T, block):
+        frames = motion.qpos[start:start + block]
+        for t, q in enumerate(frames):
+            qpos[:] = q
+            kinematics(model, data)
+            geom_xpos[t], geom_xmat[t], xpos[t], xmat[t] = data.geom_xpos, data.geom_xmat, data.xpos, data.xmat
+        n = len(frames)
+        pos[start:start + n], rot[start:start + n] = geom_xpos[:n, geoms], geom_xmat[:n, geoms]
+        body_pos[start:start + n], body_rot[start:start + n] = xpos[:n, extra_body], xmat[:n, extra_body]
+    rot, body_rot = rot.reshape(T, -1, 3, 3), body_rot.reshape(T, -1, 3, 3)
     del geom_xpos, geom_xmat, xpos, xmat
     half = np.where(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE, model.geom_size[geoms, 1], 0.0)
     axis = rot[:, :, :, 2] * half[None, :, None]
