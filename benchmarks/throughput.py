@@ -123,6 +123,19 @@ def main() -> None:
     clips = [REAL / c for c in args.clips] if args.clips is not None else \
         sorted(p for p in REAL.rglob("*") if p.suffix in (".csv", ".npz", ".pkl"))
     rows = [run_child(c) for c in clips]
+    if rows:
+        short_summary(rows)
+    if args.long_minutes > 0:
+        with tempfile.TemporaryDirectory() as tmp:
+            r = run_child(long_clip(args.long_minutes, Path(tmp)))
+        print()
+        print_row(r)
+        print(f"long clip ({r['motion_s'] / 60:.1f} min): peak RSS {r['peak_rss_mb']:.0f} MB "
+              f"(after imports and model {r['base_rss_mb']:.0f} MB), "
+              f"{r['motion_s'] / (r['load_cpu'] + r['pipeline_cpu']):.1f}x real time")
+
+
+def short_summary(rows: list[dict]) -> None:
     print(f"{'clip':34s} {'motion s':>9s} {'cpu s':>7s} {'x real time':>11s} {'kinematics x':>12s} "
           f"{'peak MB':>8s} {'base MB':>8s}")
     for r in rows:
@@ -141,14 +154,6 @@ def main() -> None:
     for k in sorted(stages, key=lambda k: -stages[k]):
         print(f"{k:34s} {stages[k]:7.2f} {stages[k] / cpu:6.1%} {motion / max(stages[k], 1e-9):11.0f}")
     sys.stdout.flush()
-    if args.long_minutes > 0:
-        with tempfile.TemporaryDirectory() as tmp:
-            r = run_child(long_clip(args.long_minutes, Path(tmp)))
-        print()
-        print_row(r)
-        print(f"long clip ({r['motion_s'] / 60:.1f} min): peak RSS {r['peak_rss_mb']:.0f} MB "
-              f"(after imports and model {r['base_rss_mb']:.0f} MB), "
-              f"{r['motion_s'] / (r['load_cpu'] + r['pipeline_cpu']):.1f}x real time")
 
 
 def print_row(r: dict) -> None:

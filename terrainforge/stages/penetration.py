@@ -24,6 +24,13 @@ from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 
 
+# points (contacts or probes) searched against the robot at once: their (point, capsule) pairs
+# grow with the frames the robot spends near each point, so a long clip that passes the same
+# place again and again would otherwise hold them all (1.9 GB on a 20-minute walk); results do
+# not depend on it
+POINT_CHUNK = 256
+
+
 @dataclass(frozen=True)
 class PenetrationParams:
     """When a contact candidate lies inside the robot, or implies a solid the robot enters."""
@@ -57,18 +64,21 @@ def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, p
     """Whether each contact point is inside the robot at some frame outside its own contact. In
     the `landing` frames before the contact, the contact's own link may lie up to `landing_margin`
     beyond the point: a body landing on a support sinks into it at the impact and rebounds."""
-    pi, ci = volume.pairs(contacts.position)
-    depth = volume.signed_distance(pi, ci, contacts.position)
-    during = (volume.frame[ci] >= contacts.first_frame[pi] - padding) & \
-             (volume.frame[ci] <= contacts.last_frame[pi] + padding)
-    limit = np.full(len(pi), margin)
-    if landing > 0 and landing_margin is not None:
-        own = volume.link[ci] == contacts.link[pi]
-        before = (volume.frame[ci] >= contacts.first_frame[pi] - landing) & \
-                 (volume.frame[ci] < contacts.first_frame[pi])
-        limit[own & before] = max(margin, landing_margin)
-    bad = (depth < -limit) & ~during
-    return np.bincount(pi[bad], minlength=len(contacts)) > 0
+    bad = np.zeros(len(contacts), bool)
+    for lo in range(0, len(contacts), POINT_CHUNK):
+        pi, ci = volume.pairs(contacts.position[lo:lo + POINT_CHUNK])
+        pi += lo
+        depth = volume.signed_distance(pi, ci, contacts.position)
+        during = (volume.frame[ci] >= contacts.first_frame[pi] - padding) & \
+                 (volume.frame[ci] <= contacts.last_frame[pi] + padding)
+        limit = np.full(len(pi), margin)
+        if landing > 0 and landing_margin is not None:
+            own = volume.link[ci] == contacts.link[pi]
+            before = (volume.frame[ci] >= contacts.first_frame[pi] - landing) & \
+                     (volume.frame[ci] < contacts.first_frame[pi])
+            limit[own & before] = max(margin, landing_margin)
+        bad[pi[(depth < -limit) & ~during]] = True
+    return bad
 
 
 def probe_points(contacts: Contacts, floor_z: float, params: PenetrationParams):
@@ -95,9 +105,12 @@ def probe_inside_robot(volume: RobotVolume, contacts: Contacts, floor_z: float,
                        params: PenetrationParams) -> np.ndarray:
     """Whether the solid beyond each contact surface is entered by the robot at some frame."""
     owner, probes = probe_points(contacts, floor_z, params)
-    pi, ci = volume.pairs(probes)
-    dist = volume.signed_distance(pi, ci, probes)
-    return np.bincount(owner[pi[dist < -params.probe_margin]], minlength=len(contacts)) > 0
+    bad = np.zeros(len(contacts), bool)
+    for lo in range(0, len(probes), POINT_CHUNK):
+        pi, ci = volume.pairs(probes[lo:lo + POINT_CHUNK])
+        pi += lo
+        bad[owner[pi[volume.signed_distance(pi, ci, probes) < -params.probe_margin]]] = True
+    return bad
 
 
 def filter_penetrating(contacts: Contacts, replay: Replay, floor_z: float,
