@@ -137,3 +137,25 @@ def test_points_under_a_pose_match_a_rotation_then_a_translation():
     assert np.array_equal(_at(pose, local, False), turned)
     assert np.array_equal(_at(pose, local, True), turned + pose[:, None, :3].astype(np.float32))
     assert np.allclose(_at(pose, local, True), np.einsum("tij,kj->tki", rot, local) + pose[:, None, :3], atol=1e-5)
+
+
+def _same_contacts(a, b) -> bool:
+    fields = ("position", "normal", "link", "sample", "first_frame", "last_frame", "rest_position")
+    return all(np.array_equal(getattr(a, f), getattr(b, f)) for f in fields)
+
+
+def test_contacts_and_penetration_do_not_depend_on_the_chunk_sizes(g1_model, monkeypatch):
+    from constructed import hop_onto
+    from terrainforge.stages import contact, penetration
+    from terrainforge.stages.replay import replay
+
+    rep = replay(hop_onto(0.3), g1_model)
+    whole = contact.detect_contacts(rep)
+    candidates = whole.subset(whole.position[:, 2] > 0.1)
+    kept = penetration.filter_penetrating(candidates, rep, 0.0)
+    assert len(whole) > 0 and len(candidates) > 0
+    monkeypatch.setattr(contact, "SAMPLE_CHUNK", 5)
+    monkeypatch.setattr(contact, "REST_PAIRS", 50)
+    monkeypatch.setattr(penetration, "POINT_CHUNK", 3)
+    assert _same_contacts(contact.detect_contacts(rep), whole)
+    assert _same_contacts(penetration.filter_penetrating(candidates, rep, 0.0), kept)
