@@ -3,11 +3,12 @@
 Why compiled: a contact ends at the first frame after its start that drifts or slides too far, and
 the next contact of that sample may start only there, so the state machine is sequential along
 each sample's frames and cannot be written as one array program; the onset terms are elementwise
-but build a dozen (T, K) temporaries per proxy in numpy. Both kernels repeat the numpy code's
+but build a dozen (T, K) temporaries per proxy in numpy. The kernels repeat the numpy code's
 float32 arithmetic operation for operation (products and sums in the same order, no fused
 multiply-add, thresholds rounded to the arrays' dtype as numpy rounds a Python float compared with
 a float32 array), so their results are bit-identical to it; `tests/test_kernels.py` checks that
-against the array program on constructed trajectories.
+against the array program on constructed trajectories. They are compiled once and cached beside
+this module; a fresh process loads them on first use (about 0.36 CPU-s).
 """
 
 from __future__ import annotations
