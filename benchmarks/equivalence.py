@@ -10,7 +10,8 @@ own tree first on the path; the revision is checked out with `git worktree` into
 folder outside the repository, and its outputs are kept in the system's temporary folder keyed by
 the revision's commit (never in the repository). Every field is compared exactly: floor, category,
 every primitive field, the detected contacts, the support contacts, their cluster labels and the
-validation figures. Exit 1 on any difference.
+validation figures. Each side uses the robot model its `terrainforge annotate` loads (the
+collision-only G1 where the revision has it). Exit 1 on any difference.
 """
 
 from __future__ import annotations
@@ -79,7 +80,10 @@ def dump(out: Path, names: list[str], long_minutes: float) -> None:
     from terrainforge.loaders import load_motion
     from terrainforge.pipeline import annotate_motion
     from terrainforge.robot import load_robot
-    model = load_robot()
+    try:                # the model annotation loads (older revisions load the full one)
+        model = load_robot(collision_only=True)
+    except TypeError:
+        model = load_robot()
     for name, path, fps in clip_list(long_minutes):
         if name not in names:
             continue

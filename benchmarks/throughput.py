@@ -64,7 +64,7 @@ def one(path: str) -> dict:
     from terrainforge.robot import load_robot
     seconds, calls = collections.defaultdict(float), collections.Counter()
     instrument(seconds, calls)
-    model = load_robot()
+    model = load_robot(collision_only=True)
     base = rss_mb()
     start = time.process_time()
     motion = load_motion(path)

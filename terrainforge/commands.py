@@ -101,7 +101,7 @@ def _annotate(paths, out, config, format, fps, robot, quiet, json_out, workers, 
                              f"no motion files in {', '.join(paths)} ({found.skipped} other files skipped; "
                              f"motion files end in {', '.join(MOTION_SUFFIXES)})")
         with console.status("loading the G1 model"):
-            model = load_robot(robot)
+            model = load_robot(robot, collision_only=True)
             robot_sha = model_hash(robot)
         run_info = {"parameters": params.to_dict(), "robot_model_sha256": robot_sha, "format": format,
                     "fps": fps, "fill_missing_joints": fill_missing_joints, "schema_version": SCHEMA_VERSION, "package_version": __version__}

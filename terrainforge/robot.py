@@ -100,9 +100,9 @@ def resolve_robot_path(robot: str | Path | None = None) -> Path:
 
 
 @lru_cache(maxsize=4)
-def _load_model_cached(path: str) -> mujoco.MjModel:
+def _load_model_cached(path: str, collision_only: bool = False) -> mujoco.MjModel:
     try:
-        model = mujoco.MjModel.from_xml_path(path)
+        model = _collision_model(path) if collision_only else mujoco.MjModel.from_xml_path(path)
     except Exception as error:  # mujoco raises ValueError with its parser message
         raise RobotModelError(f"{path}: MuJoCo could not load the model: {error}") from error
     if model.nq != 36:
@@ -110,9 +110,26 @@ def _load_model_cached(path: str) -> mujoco.MjModel:
     return model
 
 
-def load_robot(robot: str | Path | None = None) -> mujoco.MjModel:
-    """The compiled robot model (shared, read-only: make your own MjData)."""
-    return _load_model_cached(str(resolve_robot_path(robot)))
+def _collision_model(path: str) -> mujoco.MjModel:
+    """The model without its visual-only geoms (neither contype nor conaffinity) and the meshes
+    no remaining geom uses: the same bodies, joints and collision proxies, so the same kinematics
+    and proxies pose for pose, without the G1's visual meshes (about 300 MB of memory)."""
+    spec = mujoco.MjSpec.from_file(path)
+    for geom in list(spec.geoms):
+        if geom.contype == 0 and geom.conaffinity == 0:
+            spec.delete(geom)
+    used = {geom.meshname for geom in spec.geoms if geom.meshname}
+    for mesh in list(spec.meshes):
+        if mesh.name not in used:
+            spec.delete(mesh)
+    return spec.compile()
+
+
+def load_robot(robot: str | Path | None = None, collision_only: bool = False) -> mujoco.MjModel:
+    """The compiled robot model (shared, read-only: make your own MjData). `collision_only`: without
+    the visual-only geoms and their meshes (annotation needs only the collision proxies; rendering
+    needs the full model)."""
+    return _load_model_cached(str(resolve_robot_path(robot)), collision_only)
 
 
 def model_hash(robot: str | Path | None = None) -> str:

@@ -77,7 +77,7 @@ def _init_worker(job: Job, driver_pid: int) -> None:
     # Ctrl-C reaches the whole process group; only the driver reacts (and stops the workers).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     from terrainforge.robot import load_robot
-    _WORKER["job"], _WORKER["model"] = job, load_robot(job.robot)
+    _WORKER["job"], _WORKER["model"] = job, load_robot(job.robot, collision_only=True)
 
     def watch() -> None:          # a SIGKILLed driver cannot stop us: notice and leave
         while True:
