@@ -24,9 +24,11 @@ from terrainforge.stages.contact import ContactParams
 from terrainforge.stages.expand import ExpandParams
 from terrainforge.stages.fit import FitParams
 from terrainforge.stages.floor import FloorParams
+from terrainforge.stages.hands import HandsParams
 from terrainforge.stages.objects import ObjectParams
 from terrainforge.stages.penetration import PenetrationParams
 from terrainforge.stages.replay import ReplayParams
+from terrainforge.stages.seated import SeatedParams
 from terrainforge.stages.settle import SettleParams
 
 
@@ -56,6 +58,8 @@ class PipelineParams:
     contact: ContactParams = field(default_factory=ContactParams)
     objects: ObjectParams = field(default_factory=ObjectParams)
     floor: FloorParams = field(default_factory=FloorParams)
+    seated: SeatedParams = field(default_factory=SeatedParams)
+    hands: HandsParams = field(default_factory=HandsParams)
     penetration: PenetrationParams = field(default_factory=PenetrationParams)
     cluster: ClusterParams = field(default_factory=ClusterParams)
     fit: FitParams = field(default_factory=FitParams)

@@ -16,7 +16,8 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
+from scipy.ndimage import maximum_filter1d
+from scipy.signal import savgol_coeffs, savgol_filter
 
 from terrainforge import paramspec
 from terrainforge.geometry import point_segment_distance
@@ -164,6 +165,33 @@ def contact_onsets(vel: np.ndarray, acc, nrm: np.ndarray, fps: float,
     width = max(1, int(round(params.decel_window * fps)))
     return onset_terms(vel, nrm, measures, limits, width, params.still_normal_speed,
                        params.still_tangent_speed, params.decel_alignment)
+
+
+def beyond_jitter(raw: np.ndarray, smooth: np.ndarray, rel_vel: np.ndarray, nrm: np.ndarray,
+                  fps: float, params: ContactParams, samples: int | None = None) -> np.ndarray:
+    """(T, K) bool: within the trailing `decel_window` the sample's normal velocity relative to the
+    body (rel_vel (T, K, 3), outward normals nrm) fell by more than the clip's own jitter can
+    make it fall. A carried link held still (an arm holding a box, a pose) only jitters, and its
+    filtered velocity then swings by noise alone; a hand that stops on something stops from a real
+    approach. The bound: the noise level along the normal, from the sample's residual
+    `raw - smooth` (T, K, 3) around its smoothed track (corrected for the share of white noise the
+    smoother keeps), times the filter's velocity gain (the norm of its derivative coefficients),
+    times sqrt(2) for a difference of two such velocities, times sqrt(2 ln N), the expected largest
+    of the N = T x window x K differences the test reads over the clip (any one of the proxy's K
+    samples starts a contact; `samples`: K when `raw` holds only some of them)."""
+    T = raw.shape[0]
+    window = odd_window(params.smoothing_window, fps, params.polyorder, T)
+    order = min(params.polyorder, window - 1)
+    keep = savgol_coeffs(window, order)[window // 2]       # share of white noise the smoother keeps
+    gain = float(np.linalg.norm(savgol_coeffs(window, order, deriv=1, delta=1.0 / fps)))
+    residual = np.einsum("tki,tki->tk", (raw - smooth).astype(np.float64), nrm)
+    sigma = np.sqrt((residual ** 2).mean(axis=0) / max(1.0 - keep, 1e-6))                  # (K,)
+    width = max(1, int(round(params.decel_window * fps)))
+    K = raw.shape[1] if samples is None else samples       # the proxy's samples, not a chunk's
+    bound = np.sqrt(2.0) * sigma * gain * np.sqrt(2.0 * np.log(max(T * width * K, 2)))
+    v_n = np.einsum("tki,tki->tk", rel_vel, nrm)
+    before = maximum_filter1d(v_n, size=width, axis=0, origin=(width - 1) // 2, mode="nearest")
+    return (before - v_n) > bound[None, :]
 
 
 def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
@@ -373,8 +401,10 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
     for g in np.unique(replay.sample_geom):
         poses = proxy_kinematics(replay, g, params)
         in_geom = np.flatnonzero(replay.sample_geom == g)
-        for i in range(0, len(in_geom), SAMPLE_CHUNK):
-            blocks += proxy_contacts(replay, g, in_geom[i:i + SAMPLE_CHUNK], poses, clip, params)
+        # near-equal chunks: none of a single sample, whose (T, 1) reductions numpy would sum
+        # pairwise instead of frame by frame
+        for index in np.array_split(in_geom, -(-len(in_geom) // SAMPLE_CHUNK)):
+            blocks += proxy_contacts(replay, g, index, len(in_geom), poses, clip, params)
     if sum(len(b[0]) for b in blocks) == 0:
         return empty_contacts(replay.link_names)
     position, normal, link, sample, first, last, rest = (np.concatenate(c) for c in zip(*blocks))
@@ -392,6 +422,7 @@ class ClipEvidence:
     derivative, (T, 12) each) and the feet's stances and sole heights."""
 
     lowest: float
+    root_vel: np.ndarray
     root_acc: np.ndarray
     carried_link: np.ndarray
     seat_link: np.ndarray
@@ -405,8 +436,8 @@ class ClipEvidence:
         names = replay.link_names
         carrier_of = carrier_geoms(replay, params)
         stances = foot_stances(replay, params)
-        return cls(lowest=replay.samples_at(0)[:, 2].min(),
-                   root_acc=kinematics(replay.root_pos[:, None, :], replay.fps, params)[2],
+        _, root_vel, root_acc = kinematics(replay.root_pos[:, None, :], replay.fps, params)
+        return cls(lowest=replay.samples_at(0)[:, 2].min(), root_vel=root_vel, root_acc=root_acc,
                    carried_link=np.array([any(n.endswith(k) for k in params.carried_links) for n in names], bool),
                    seat_link=np.array([any(n.endswith(k) for k in params.seat_links) for n in names], bool),
                    carrier_of=carrier_of,
@@ -425,10 +456,11 @@ def proxy_kinematics(replay: Replay, g: int, params: ContactParams) -> tuple[np.
     return (*kinematics(raw, replay.fps, params), raw)
 
 
-def proxy_contacts(replay: Replay, g: int, index: np.ndarray, poses: tuple, clip: ClipEvidence,
-                   params: ContactParams) -> list[tuple]:
-    """Contacts of the samples `index` (all on proxy g) as blocks of (position, normal, link,
-    sample, first, last, rest) arrays: impact contacts, and the stances of a foot's sole samples."""
+def proxy_contacts(replay: Replay, g: int, index: np.ndarray, samples: int, poses: tuple,
+                   clip: ClipEvidence, params: ContactParams) -> list[tuple]:
+    """Contacts of the samples `index` (some of the `samples` on proxy g) as blocks of (position,
+    normal, link, sample, first, last, rest) arrays: impact contacts, and the stances of a foot's
+    sole samples."""
     T, fps = replay.num_frames, replay.fps
     smooth_pose, vel_pose, acc_pose, raw_pose = poses
     local, local_n = replay.sample_local[index], replay.normal_local[index]
@@ -448,6 +480,11 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, poses: tuple, clip
             acc = (relative, relative_to_carrier(acc, smooth, *clip.carrier_pose[carrier]))
             decel = (params.carried_decel, params.carrier_decel)
     start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
+    if carried:
+        # relative to the root's translation, the impact test's first measure: a hand placed on
+        # a box the body leans onto moves little relative to the torso that carries it
+        start_ok &= beyond_jitter(_at(raw_pose, local, True), smooth, vel - clip.root_vel.astype(np.float32),
+                                  nrm, fps, params, samples)
     del vel, acc
     start_ok &= ~inside_ankle(replay, g, local, replay.link_names[link], params)[None, :]
     first = _at(raw_pose[:1], local, True)[0]
