@@ -64,7 +64,10 @@ def one(path: str) -> dict:
     from terrainforge.robot import load_robot
     seconds, calls = collections.defaultdict(float), collections.Counter()
     instrument(seconds, calls)
-    model = load_robot(collision_only=True)
+    try:                # the model annotate loads (older trees, through PYTHONPATH, load the full one)
+        model = load_robot(collision_only=True)
+    except TypeError:
+        model = load_robot()
     base = rss_mb()
     start = time.process_time()
     motion = load_motion(path)
