@@ -64,7 +64,7 @@ def to_primitive(fit: BoxFit, category: str, supports: Contacts) -> Primitive:
 
 
 def grow_and_settle(fits: list[BoxFit], volume: RobotVolume, supports: Contacts, floor_z: float,
-                    travel, params: PipelineParams) -> list[BoxFit]:
+                    travel, fps: float, params: PipelineParams) -> list[BoxFit]:
     """Expand, merge, regrow the merged and settle boxes against one robot volume."""
     if not fits:
         return []
@@ -74,7 +74,7 @@ def grow_and_settle(fits: list[BoxFit], volume: RobotVolume, supports: Contacts,
         regrown = expand_boxes([f for f, m in zip(fits, merged) if m], volume, supports, floor_z,
                                params.expand)
         fits = [f for f, m in zip(fits, merged) if not m] + regrown
-    return settle_boxes(fits, volume, supports, params.settle)
+    return settle_boxes(fits, volume, supports, params.settle, fps)
 
 
 def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
@@ -96,9 +96,9 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
         # meets the whole robot (terrainforge.hands)
         body = volume_without(whole, hands_at_tops(rep, supports, params.hands))
         fits = grow_and_settle([f for f in fits if bears_weight(f.members, supports, params.hands)],
-                               body, supports, floor_z, travel, params) + \
+                               body, supports, floor_z, travel, rep.fps, params) + \
             grow_and_settle([f for f in fits if not bears_weight(f.members, supports, params.hands)],
-                            whole, supports, floor_z, travel, params)
+                            whole, supports, floor_z, travel, rep.fps, params)
     cats, clip_category = categorize(fits, supports, floor_z, params.categorize)
     primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))
     return Annotation(floor_z=floor_z, primitives=primitives, category=clip_category,

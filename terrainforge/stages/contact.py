@@ -25,7 +25,7 @@ from terrainforge.kernels import onset_terms, relative_to_carrier, state_machine
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
 from terrainforge.motion import TARGET_FPS
 from terrainforge.paramspec import param
-from terrainforge.stages.evidence import Contacts, Replay, empty_contacts
+from terrainforge.stages.evidence import Contacts, Replay, empty_contacts, foot_geoms, sole_height
 
 
 # (frame, sample) pairs whose rest points are computed at once: about 300 bytes of temporaries
@@ -271,17 +271,6 @@ def span_frames(first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.nda
     length = last - first + 1
     offsets = np.concatenate([[0], np.cumsum(length)])
     return np.repeat(first - offsets[:-1], length) + np.arange(offsets[-1]), offsets
-
-
-def foot_geoms(replay: Replay, link: str) -> list[int]:
-    """Collision geoms (indices into geom_pos) of one link."""
-    return [g for g in range(replay.geom_pos.shape[1]) if replay.geom_link[g] == link]
-
-
-def sole_height(replay: Replay, geoms: list[int]) -> np.ndarray:
-    """(T,) height of the lowest point of the given capsule proxies at each frame."""
-    low = np.minimum(replay.seg_a[:, geoms, 2], replay.seg_b[:, geoms, 2]) - replay.radius[geoms]
-    return low.min(axis=1)
 
 
 def close_gaps(mask: np.ndarray, width: int) -> np.ndarray:

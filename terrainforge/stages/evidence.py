@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from terrainforge.geometry import capsule_signed_distance
+from terrainforge.geometry import capsule_signed_distance, lowest_point
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,17 @@ class Replay:
         pos = self.geom_pos[:, g] + np.einsum("tkij,kj->tki", rot, self.sample_local[index])
         nrm = np.einsum("tkij,kj->tki", rot, self.normal_local[index])
         return pos, nrm
+
+
+def foot_geoms(replay: Replay, link: str) -> list[int]:
+    """Collision geoms (indices into geom_pos) of one link."""
+    return [g for g in range(replay.geom_pos.shape[1]) if replay.geom_link[g] == link]
+
+
+def sole_height(replay: Replay, geoms: list[int]) -> np.ndarray:
+    """(T,) height of the lowest point of the given capsule proxies at each frame (for a foot's
+    proxies, its sole: where it stands, however pitched). Contact, floor and the bench read it."""
+    return lowest_point(replay.seg_a[:, geoms], replay.seg_b[:, geoms], replay.radius[geoms])
 
 
 @dataclass(frozen=True)
@@ -99,6 +110,7 @@ class BoxFit:
     members: np.ndarray      # indices into the contacts
     horizontal: bool
     crossed: bool = False    # stood on by the feet alone and aligned with the travel (axis 0)
+    lowered: float = 0.0     # how far (m) expansion brought the top down below its contacts
 
 
 @dataclass(frozen=True)
@@ -141,10 +153,13 @@ class RobotVolume:
 def supported_share(fit: BoxFit, contacts: Contacts, lo: np.ndarray, hi: np.ndarray,
                     face_band: float) -> float:
     """Share of the contacts touching the box's face (within `face_band` of it) whose plan position
-    lies on the (possibly shrunk) face; a horizontal box reads the contacts' rest points."""
+    lies on the (possibly shrunk) face; a horizontal box reads the contacts' rest points. A top
+    that expansion lowered (`BoxFit.lowered`) keeps the contacts that made it: they rest that much
+    higher, on the sunken surface's level."""
     points = contacts.rest if fit.horizontal else contacts.position
     local = (points[fit.members] - fit.center) @ fit.rotation
-    local = local[np.abs(local[:, 2] - fit.half_size[2]) <= face_band]
+    offset = local[:, 2] - fit.half_size[2]
+    local = local[(offset >= -face_band) & (offset <= face_band + fit.lowered)]
     inside = np.all((local[:, :2] >= lo[:2] - 1e-9) & (local[:, :2] <= hi[:2] + 1e-9), axis=1)
     return float(inside.mean()) if len(inside) else 0.0
 

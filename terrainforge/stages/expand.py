@@ -73,6 +73,14 @@ class ExpandParams:
     obstacle_margin: float = param(0.01, "a grown slab meets another primitive only this far inside "
                                    "its extent across the growth (neighbouring treads' rectangles lie "
                                    "a fraction of a degree apart)", unit="m", ge=0)
+    level_step: float = param(
+        0.04, "treads whose tops differ by more than this are different levels of a flight: more "
+        "than the 1-3 cm by which stances on one tread differ (sole drift, pitched feet), less than "
+        "the lowest riser (6 cm)", unit="m", gt=0, le=0.5)
+    riser_clearance: float = param(
+        0.06, "furthest a foot on the lower of two treads stands from the riser between them: "
+        "climbing, the toe is placed 2-6 cm short of the riser ahead; descending, the heel 2-6 cm "
+        "past the riser behind (stair-gait studies)", unit="m", ge=0, le=0.5)
 
 
 def segment_box_distance(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray,
@@ -117,6 +125,7 @@ class LocalCapsules:
     strict: np.ndarray       # (M,) radius - `growth_tolerance` for every proxy: what new volume must clear
     strict_sink: np.ndarray  # (M,) the same as `sink` for new volume
     obstacles: tuple = ()    # other primitives as (centre, rotation, half size) in the box frame
+    approach: np.ndarray | None = None  # (M,) the box's own links just before a contact starts
 
     def clear(self, lo: np.ndarray, hi: np.ndarray, strict: bool = False, margin=None) -> bool:
         """Whether the box [lo, hi] meets neither another primitive nor the robot. `margin` (3,):
@@ -153,18 +162,23 @@ def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params:
             frames[max(0, f - params.contact_padding):l + 1 + params.contact_padding] = True
         tol[(volume.link == link) & frames[volume.frame]] = params.contact_tolerance
     sink, strict_sink = np.zeros(len(a)), np.zeros(len(a))
+    approach = np.zeros(len(a), bool)
     if fit.horizontal:
         resting = np.isin(volume.link, np.unique(contacts.link[m]))
         sink[resting] = np.maximum(params.top_sink - tol[resting], 0.0)
         strict_sink[resting] = max(params.growth_sink - params.growth_tolerance, 0.0)
         for link in np.unique(contacts.link[m]):
             impact = np.zeros(volume.frame.max() + 1, bool)
+            before = np.zeros(volume.frame.max() + 1, bool)
             for f in contacts.first_frame[m][contacts.link[m] == link]:
                 impact[max(0, f - params.contact_padding):f + 1 + params.contact_padding] = True
+                before[max(0, f - params.contact_padding):f] = True
             landing = (volume.link == link) & impact[volume.frame]
             strict_sink[landing] = max(params.top_sink - params.growth_tolerance, 0.0)
+            approach |= (volume.link == link) & before[volume.frame]
     return LocalCapsules(a[near], b[near], (volume.radius - tol)[near], sink[near],
-                         (volume.radius - params.growth_tolerance)[near], strict_sink[near])
+                         (volume.radius - params.growth_tolerance)[near], strict_sink[near],
+                         approach=approach[near])
 
 
 def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
@@ -230,7 +244,10 @@ def resting_drop(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params: Ex
     it (a seated thigh touches the seat while the hip capsules, which made the contacts, hover
     7 mm above it). A proxy rests level when its lowest surface over the footprint varies by at
     most `level_span` (m): one that slopes down across the footprint (a thigh past a seat's front
-    edge) or passes deeper is left to the clearance tests."""
+    edge) or passes deeper is left to the clearance tests. The box's own links in the
+    `contact_padding` frames before one of their contacts starts are landing, not resting (a
+    retargeted foot glides onto a tread 1-3 cm below its top, then stands on it): the settle stage
+    does not lower a top for them either (`settle.landing_window`)."""
     if len(caps.a) == 0:
         return 0.0
     length = float(np.linalg.norm(caps.b - caps.a, axis=1).max())
@@ -238,7 +255,7 @@ def resting_drop(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params: Ex
     points = caps.a[:, None] + t[None, :, None] * (caps.b - caps.a)[:, None]      # (M, n, 3)
     bottom = points[..., 2] - (caps.strict + params.growth_tolerance)[:, None]     # radius
     over = np.all((points[..., :2] >= lo[:2]) & (points[..., :2] <= hi[:2]), axis=-1)
-    rows = over.any(axis=1)
+    rows = over.any(axis=1) & (True if caps.approach is None else ~caps.approach)
     if not rows.any():
         return 0.0
     low = np.where(over, bottom, np.inf)[rows].min(axis=1)
@@ -265,9 +282,11 @@ def _lower_bottom_clear(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, dep
 
 
 def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: float,
-               params: ExpandParams = ExpandParams(), others: list[BoxFit] = ()) -> BoxFit | None:
+               params: ExpandParams = ExpandParams(), others: list[BoxFit] = (),
+               edges: tuple[float, float] = (-np.inf, np.inf)) -> BoxFit | None:
     """The grown box, or None when even its thinnest form intersects the robot. `others` are the
-    primitives it may touch but not grow into."""
+    primitives it may touch but not grow into; `edges`: the furthest its faces along axis 0 grow
+    (box frame; `step_edges`)."""
     half = fit.half_size.copy()
     reach = half + np.array([params.max_growth, params.max_growth, 0.0])
     caps = replace(local_capsules(fit, volume, contacts, params, reach),
@@ -278,8 +297,8 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
     if thin:
         lo[2] = hi[2] - min(params.min_thickness, 2 * half[2])
     lo, hi = prune_to_clear(fit, caps, contacts, lo, hi, params)
-    if fit.horizontal:
-        hi[2] -= resting_drop(caps, lo, hi, params)
+    drop = resting_drop(caps, lo, hi, params) if fit.horizontal else 0.0
+    hi[2] -= drop
     if not caps.clear(lo, hi):
         lo, hi = shrink_to_clear(caps, lo, hi, params)
         if supported_share(fit, contacts, lo, hi, params.face_band) < params.min_supported:
@@ -304,6 +323,8 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
                 margin[axis] = 0.0
                 return g <= 0 or caps.clear(l, h, strict=True, margin=margin)
             reach = params.crossed_growth if fit.crossed and axis == 0 else params.max_growth
+            if axis == 0:
+                reach = min(reach, max(0.0, edges[1] - hi[0] if side > 0 else lo[0] - edges[0]))
             g = _search(grown_clear, 0.0, reach, params.iterations)
             (hi if side > 0 else lo)[axis] += side * g
     if thin:
@@ -312,16 +333,73 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
         lo[2] = hi[2] - _search(lambda d: _lower_bottom_clear(caps, lo, hi, d),
                                 hi[2] - lo[2], deepest, params.iterations)
     centre_local = (lo + hi) / 2
-    return replace(fit, center=fit.center + fit.rotation @ centre_local, half_size=(hi - lo) / 2)
+    return replace(fit, center=fit.center + fit.rotation @ centre_local, half_size=(hi - lo) / 2,
+                   lowered=fit.lowered + drop)
+
+
+def step_edges(fits: list[BoxFit], contacts: Contacts, params: ExpandParams = ExpandParams()):
+    """Per box, the (low, high) positions along its axis 0 (box frame) that its faces may reach.
+
+    A tread the feet alone stood on while travelling (`BoxFit.crossed`) ends at the step edge
+    between it and the next level of the flight on either side along the travel, the nearest one
+    (tops more than `level_step` apart, contacts within `max_growth` of its width). The riser
+    lies in the gap between the two stances, next to the stance on the lower tread: climbers
+    place the toe just short of the riser ahead, descenders the heel just past the riser behind;
+    so the edge lies `riser_clearance` beyond the lower stance, and never past the gap's middle.
+    The last tread of a flight ends half the gap behind it past its stance: beyond, nothing was
+    stood on, and the treads of one flight are about equally deep. Other boxes: unbounded."""
+    out = [(-np.inf, np.inf)] * len(fits)
+    tops = np.array([f.center[2] + f.half_size[2] for f in fits])
+    for i, fit in enumerate(fits):
+        if not fit.crossed:
+            continue
+        own = (contacts.rest[fit.members] - fit.center) @ fit.rotation
+        x0, x1 = own[:, 0].min(), own[:, 0].max()
+        y0, y1 = own[:, 1].min() - params.max_growth, own[:, 1].max() + params.max_growth
+        reach = {1: (np.inf, np.inf), -1: (np.inf, np.inf)}     # side: (gap, reach past the stance)
+        for j, other in enumerate(fits):
+            if j == i or not other.crossed or abs(tops[j] - tops[i]) <= params.level_step:
+                continue
+            local = (contacts.rest[other.members] - fit.center) @ fit.rotation
+            if local[:, 1].max() < y0 or local[:, 1].min() > y1:
+                continue
+            if local[:, 0].min() >= x1:
+                side, gap = 1, local[:, 0].min() - x1
+            elif local[:, 0].max() <= x0:
+                side, gap = -1, x0 - local[:, 0].max()
+            else:
+                continue
+            near = min(gap / 2, params.riser_clearance)          # from the lower stance
+            past = near if tops[j] > tops[i] else gap - near
+            if gap < reach[side][0]:
+                reach[side] = (gap, past)
+        if np.isinf(reach[1][0]) and np.isinf(reach[-1][0]):
+            continue
+        for side in (1, -1):
+            if np.isinf(reach[side][0]):
+                reach[side] = (np.inf, reach[-side][0] / 2)       # the last tread of the flight
+        out[i] = (x0 - reach[-1][1], x1 + reach[1][1])
+    return out
+
+
+def growth_order(fits: list[BoxFit]) -> list[int]:
+    """Treads first, higher levels first: a higher tread growing back over a lower one stops at the
+    foot standing on the lower one, just short of its riser, while a lower tread growing forward
+    passes under the higher top unhindered (the feet there stand above it). Then the other boxes,
+    largest contact set first."""
+    def key(i):
+        f = fits[i]
+        return (0, -(f.center[2] + f.half_size[2]), i) if f.crossed else (1, -len(f.members), i)
+    return sorted(range(len(fits)), key=key)
 
 
 def expand_boxes(fits: list[BoxFit], volume: RobotVolume, contacts: Contacts, floor_z: float,
                  params: ExpandParams = ExpandParams()) -> list[BoxFit]:
-    """Grow the boxes one after another, largest contact set first; each stops at the robot and at
-    the others (grown or not yet)."""
-    order = sorted(range(len(fits)), key=lambda i: (-len(fits[i].members), i))
+    """Grow the boxes one after another (`growth_order`); each stops at the robot, at the others
+    (grown or not yet) and at its step edges (`step_edges`)."""
+    edges = step_edges(fits, contacts, params)
     current: list[BoxFit | None] = list(fits)
-    for i in order:
+    for i in growth_order(fits):
         others = [b for j, b in enumerate(current) if j != i and b is not None]
-        current[i] = expand_box(fits[i], volume, contacts, floor_z, params, others)
+        current[i] = expand_box(fits[i], volume, contacts, floor_z, params, others, edges[i])
     return [b for b in current if b is not None]
