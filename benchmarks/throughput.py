@@ -64,7 +64,10 @@ def one(path: str) -> dict:
     from terrainforge.robot import load_robot
     seconds, calls = collections.defaultdict(float), collections.Counter()
     instrument(seconds, calls)
-    model = load_robot()
+    try:                # the model annotate loads (older trees, through PYTHONPATH, load the full one)
+        model = load_robot(collision_only=True)
+    except TypeError:
+        model = load_robot()
     base = rss_mb()
     start = time.process_time()
     motion = load_motion(path)
@@ -99,7 +102,8 @@ def long_clip(minutes: float, folder: Path) -> Path:
 
 
 def run_child(path: Path) -> dict:
-    out = subprocess.run([sys.executable, __file__, "--one", str(path)], capture_output=True, text=True,
+    out = subprocess.run([sys.executable, __file__, "--one", str(path), "--real", str(REAL)],
+                         capture_output=True, text=True,
                          env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
     if out.returncode != 0:
         raise SystemExit(f"{path}: {out.stderr.strip().splitlines()[-1] if out.stderr.strip() else out.returncode}")
@@ -111,7 +115,9 @@ def main() -> None:
     parser.add_argument("--one", help=argparse.SUPPRESS)
     parser.add_argument("--clips", nargs="*", help="real clips relative to the real folder (default: all)")
     parser.add_argument("--long-minutes", type=float, default=20.0, help="length of the long clip (0: none)")
+    parser.add_argument("--real", type=Path, default=REAL, help="the real clips (default ../shared/data/motions)")
     args = parser.parse_args()
+    globals()["REAL"] = args.real.resolve()
     if args.one:
         print(json.dumps(one(args.one)))
         return
@@ -120,6 +126,19 @@ def main() -> None:
     clips = [REAL / c for c in args.clips] if args.clips is not None else \
         sorted(p for p in REAL.rglob("*") if p.suffix in (".csv", ".npz", ".pkl"))
     rows = [run_child(c) for c in clips]
+    if rows:
+        short_summary(rows)
+    if args.long_minutes > 0:
+        with tempfile.TemporaryDirectory() as tmp:
+            r = run_child(long_clip(args.long_minutes, Path(tmp)))
+        print()
+        print_row(r)
+        print(f"long clip ({r['motion_s'] / 60:.1f} min): peak RSS {r['peak_rss_mb']:.0f} MB "
+              f"(after imports and model {r['base_rss_mb']:.0f} MB), "
+              f"{r['motion_s'] / (r['load_cpu'] + r['pipeline_cpu']):.1f}x real time")
+
+
+def short_summary(rows: list[dict]) -> None:
     print(f"{'clip':34s} {'motion s':>9s} {'cpu s':>7s} {'x real time':>11s} {'kinematics x':>12s} "
           f"{'peak MB':>8s} {'base MB':>8s}")
     for r in rows:
@@ -138,14 +157,6 @@ def main() -> None:
     for k in sorted(stages, key=lambda k: -stages[k]):
         print(f"{k:34s} {stages[k]:7.2f} {stages[k] / cpu:6.1%} {motion / max(stages[k], 1e-9):11.0f}")
     sys.stdout.flush()
-    if args.long_minutes > 0:
-        with tempfile.TemporaryDirectory() as tmp:
-            r = run_child(long_clip(args.long_minutes, Path(tmp)))
-        print()
-        print_row(r)
-        print(f"long clip ({r['motion_s'] / 60:.1f} min): peak RSS {r['peak_rss_mb']:.0f} MB "
-              f"(after imports and model {r['base_rss_mb']:.0f} MB), "
-              f"{r['motion_s'] / (r['load_cpu'] + r['pipeline_cpu']):.1f}x real time")
 
 
 def print_row(r: dict) -> None:
