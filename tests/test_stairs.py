@@ -138,6 +138,35 @@ def test_a_foot_gliding_onto_a_tread_below_its_top_does_not_lower_it():
         assert resting_drop(caps, lo, hi, params) == pytest.approx(drop, abs=1e-9)
 
 
+def test_a_sole_drifting_into_its_own_tread_during_its_stance_keeps_its_contacts():
+    from terrainforge.stages.expand import local_capsules, prune_to_clear
+    params = ExpandParams()
+    fit = tread(np.arange(54), [0.0, 0.05, 0.15], [0.2, 0.12, 0.15], crossed=False)   # top at 0.30
+    left = feet_cloud(patch(-0.15, -0.10, 0.30), first=0, last=40, link=0)
+    right = feet_cloud(np.concatenate([patch(-0.05, 0.15, 0.30), patch(-0.05, 0.15, 0.30, y=0.1)]),
+                       first=0, last=40, link=1)
+    columns = [np.concatenate([getattr(left, k), getattr(right, k)])
+               for k in ("position", "normal", "link", "sample", "first_frame", "last_frame")]
+    # the left link 8 mm inside the top over its whole patch: more than growth_tolerance, less
+    # than contact_tolerance
+    sunk = ([-0.125, -0.07, 0.322], [-0.125, 0.07, 0.322], 0.03)
+    away = ([2.0, 0.0, 1.0], [2.1, 0.0, 1.0], 0.03)
+    lo, hi = -fit.half_size, fit.half_size
+    for first, frame, pruned in (("left_foot", 25, False), ("left_foot", 60, True),
+                                 ("left_thigh", 25, True)):
+        contacts = Contacts(*columns, (first, "right_foot"))
+        capsules = [sunk if t == frame else away for t in range(81)]
+        caps = local_capsules(fit, one_capsule_per_frame(capsules), contacts, params, fit.half_size + 0.2)
+        got_lo, got_hi = prune_to_clear(fit, caps, contacts, lo, hi, params)
+        # mid-stance (frame 25) the sole that made those contacts stands there; after the stance
+        # (frame 60) a link passing through the spot, or a thigh sinking into it (past a seat's
+        # front edge), says they were not on this support
+        want_lo = [-0.05 - params.patch_half, -0.11] if pruned else lo[:2]
+        want_hi = [0.15 + params.patch_half, 0.11] if pruned else hi[:2]
+        assert got_lo[:2] == pytest.approx(want_lo, abs=1e-9)
+        assert got_hi[:2] == pytest.approx(want_hi, abs=1e-9)
+
+
 def flight(gap: float):
     """Three treads climbed along +x at 0.15, 0.30, 0.45 m, one 0.2 m stance patch each, the
     patches `gap` apart."""

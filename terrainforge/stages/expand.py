@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from terrainforge.geometry import boxes_overlap, segment_intersects_box
-from terrainforge.links import HANDS
+from terrainforge.links import FEET, HANDS, in_group
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume, supported_share
 
@@ -77,6 +77,11 @@ class ExpandParams:
         0.04, "treads whose tops differ by more than this are different levels of a flight: more "
         "than the 1-3 cm by which stances on one tread differ (sole drift, pitched feet), less than "
         "the lowest riser (6 cm)", unit="m", gt=0, le=0.5)
+    standing_links: tuple = param(
+        FEET, "links whose contacts keep contact_tolerance over their own patch while they last when "
+        "the patch is tested (a retargeted sole's height drifts 1-3 cm over a stance as the human's "
+        "foot rolls heel to toe); any other link sinking into its patch was not resting on the "
+        "support (a thigh past a seat's front edge)")
     riser_clearance: float = param(
         0.06, "furthest a foot on the lower of two treads stands from the riser between them: "
         "climbing, the toe is placed 2-6 cm short of the riser ahead; descending, the heel 2-6 cm "
@@ -126,10 +131,13 @@ class LocalCapsules:
     strict_sink: np.ndarray  # (M,) the same as `sink` for new volume
     obstacles: tuple = ()    # other primitives as (centre, rotation, half size) in the box frame
     approach: np.ndarray | None = None  # (M,) the box's own links just before a contact starts
+    own: np.ndarray | None = None       # (M,) the box's own links during their contacts on it
 
-    def clear(self, lo: np.ndarray, hi: np.ndarray, strict: bool = False, margin=None) -> bool:
+    def clear(self, lo: np.ndarray, hi: np.ndarray, strict: bool = False, margin=None,
+              resting: bool = False) -> bool:
         """Whether the box [lo, hi] meets neither another primitive nor the robot. `margin` (3,):
-        the box is first shrunk by this much on each axis for the primitives only."""
+        the box is first shrunk by this much on each axis for the primitives only. `resting`: with
+        `strict`, the box's own links during their contacts (`own`) keep their contact tolerance."""
         m = np.zeros(3) if margin is None else np.asarray(margin)
         centre, half = (lo + hi) / 2, np.maximum((hi - lo) / 2 - m, 1e-6)
         if any(boxes_overlap(centre, np.eye(3), half, c, r, h) for c, r, h in self.obstacles):
@@ -137,8 +145,12 @@ class LocalCapsules:
         if len(self.a) == 0:
             return True
         clearance = self.strict if strict else self.clearance
+        sink = self.strict_sink if strict else self.sink
+        if strict and resting and self.own is not None:
+            clearance = np.where(self.own, self.clearance, clearance)
+            sink = np.where(self.own, self.sink, sink)
         top = np.broadcast_to(hi, self.a.shape).copy()
-        top[:, 2] = np.maximum(hi[2] - (self.strict_sink if strict else self.sink), lo[2])
+        top[:, 2] = np.maximum(hi[2] - sink, lo[2])
         near = segment_intersects_box(self.a, self.b, lo - clearance[:, None], top + clearance[:, None])
         if not near.any():
             return True
@@ -154,13 +166,18 @@ def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params:
     near = ~((np.minimum(a, b) > bound) | (np.maximum(a, b) < -bound)).any(axis=1)
     tol = np.minimum(params.tolerance, params.tolerance_share * volume.radius)
     m = fit.members
+    own = np.zeros(len(a), bool)
     for link in np.unique(contacts.link[m]):
         spans = [(f, l) for f, l, k in zip(contacts.first_frame[m], contacts.last_frame[m], contacts.link[m])
                  if k == link]
         frames = np.zeros(volume.frame.max() + 1, bool)
+        during = np.zeros(volume.frame.max() + 1, bool)
         for f, l in spans:
             frames[max(0, f - params.contact_padding):l + 1 + params.contact_padding] = True
+            during[f:l + 1] = True
         tol[(volume.link == link) & frames[volume.frame]] = params.contact_tolerance
+        if in_group(contacts.link_names[link], params.standing_links):
+            own |= (volume.link == link) & during[volume.frame]
     sink, strict_sink = np.zeros(len(a)), np.zeros(len(a))
     approach = np.zeros(len(a), bool)
     if fit.horizontal:
@@ -178,7 +195,7 @@ def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params:
             approach |= (volume.link == link) & before[volume.frame]
     return LocalCapsules(a[near], b[near], (volume.radius - tol)[near], sink[near],
                          (volume.radius - params.growth_tolerance)[near], strict_sink[near],
-                         approach=approach[near])
+                         approach=approach[near], own=own[near])
 
 
 def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
@@ -215,8 +232,11 @@ def prune_to_clear(fit: BoxFit, caps: LocalCapsules, contacts: Contacts, lo: np.
     `growth_tolerance` (as new volume must) at every frame: a contact on a spot the robot passes
     through at another time (a swing shin pausing over a tread's nose, a thigh that rests level
     with a seat past its front edge and sinks there as the body lands) was not on this support and
-    must not stretch it there. Every contact over the box counts, at any height (the fit lets
-    parts carried just above the top delimit it too). Unchanged when fewer than `min_supported` of
+    must not stretch it there. A foot (`standing_links`), while its contacts on the box last, is
+    standing there, not passing through: a retargeted sole's height drifts by 1-3 cm over a
+    stance (the human's foot rolls heel to toe), so it keeps its `contact_tolerance`. Every
+    contact over the box counts, at any height (the fit lets parts carried just above the top
+    delimit it too). Unchanged when fewer than `min_supported` of
     them are clear: then the contacts all sink in (retargeting error) and the contact tolerances
     decide."""
     points = contacts.rest if fit.horizontal else contacts.position
@@ -228,7 +248,8 @@ def prune_to_clear(fit: BoxFit, caps: LocalCapsules, contacts: Contacts, lo: np.
     depth = min(params.min_thickness, hi[2] - lo[2])
     half = params.patch_half
     ok = np.array([caps.clear(np.array([p[0] - half, p[1] - half, hi[2] - depth]),
-                              np.array([p[0] + half, p[1] + half, hi[2]]), strict=True) for p in local])
+                              np.array([p[0] + half, p[1] + half, hi[2]]), strict=True, resting=True)
+                   for p in local])
     if ok.all() or ok.mean() < params.min_supported:
         return lo, hi
     lo, hi = lo.copy(), hi.copy()
