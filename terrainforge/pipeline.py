@@ -90,6 +90,10 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
     labels = cluster_contacts(supports, params.cluster)
     travel = travel_path(rep.root_pos[:, :2], rep.fps, params.fit)
     fits = fit_boxes(supports, labels, floor_z, params.fit, travel)
+    # the later stages read only the capsule segments: dropping the proxies' poses here frees a
+    # long clip's largest arrays before the robot volume and the box growth take their memory
+    # (when the caller keeps no reference to the replay, as annotate_motion)
+    rep = rep.segments_only()
     if fits:
         whole = RobotVolume.from_replay(rep, supports.link_names)
         # hands resting on a top the body is on are no obstacle to it; a box only hands touched

@@ -31,9 +31,10 @@ from terrainforge.stages.evidence import Contacts, Replay, empty_contacts, foot_
 # (frame, sample) pairs whose rest points are computed at once: about 300 bytes of temporaries
 # each, so a stance group holds 60 MB however long the clip (it changes no result)
 REST_PAIRS = 200_000
-# samples of one proxy processed at once: a few (T, SAMPLE_CHUNK, 3) float32 arrays (12 MB a
-# minute of 50 Hz motion each); results do not depend on it
-SAMPLE_CHUNK = 64
+# samples of one proxy processed at once: a few (T, SAMPLE_CHUNK, 3) float32 arrays and their
+# intermediates, the contact stage's share of a long clip's peak (32 rather than 64: 170 MB less
+# at 20 minutes); results do not depend on it
+SAMPLE_CHUNK = 32
 
 
 @dataclass(frozen=True)

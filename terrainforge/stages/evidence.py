@@ -7,7 +7,7 @@ tested and changed alone.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -34,7 +34,12 @@ class Replay:
 
     @property
     def num_frames(self) -> int:
-        return int(self.geom_pos.shape[0])
+        return int(self.seg_a.shape[0])
+
+    def segments_only(self) -> "Replay":
+        """This replay without the collision geoms' poses (geom_pos and geom_rot: 3.2 KB a frame,
+        most of a long clip's replay), for stages that read only the capsule segments."""
+        return replace(self, geom_pos=None, geom_rot=None)
 
     @property
     def num_samples(self) -> int:
@@ -120,7 +125,7 @@ class RobotVolume:
     seg_a: np.ndarray
     seg_b: np.ndarray
     radius: np.ndarray
-    frame: np.ndarray
+    frame: np.ndarray          # int32 (as `link`): two (T*G) index arrays of a long clip are large
     link: np.ndarray           # link group name index per flattened capsule (-1: none)
     tree: cKDTree
     reach: float               # largest centre-to-surface distance of any proxy
@@ -132,8 +137,8 @@ class RobotVolume:
         centres = 0.5 * (replay.seg_a + replay.seg_b)
         half = 0.5 * np.linalg.norm(replay.seg_b[0] - replay.seg_a[0], axis=1)
         return cls(seg_a=replay.seg_a.reshape(-1, 3), seg_b=replay.seg_b.reshape(-1, 3),
-                   radius=np.tile(replay.radius, T), frame=np.repeat(np.arange(T), G),
-                   link=np.tile(link_of_geom, T), tree=cKDTree(centres.reshape(-1, 3)),
+                   radius=np.tile(replay.radius, T), frame=np.repeat(np.arange(T, dtype=np.int32), G),
+                   link=np.tile(link_of_geom.astype(np.int32), T), tree=cKDTree(centres.reshape(-1, 3)),
                    reach=float((half + replay.radius).max()))
 
     def pairs(self, points: np.ndarray, extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

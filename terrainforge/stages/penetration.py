@@ -28,7 +28,7 @@ from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 # grow with the frames the robot spends near each point, so a long clip that passes the same
 # place again and again would otherwise hold them all (1.9 GB on a 20-minute walk); results do
 # not depend on it
-POINT_CHUNK = 256
+POINT_CHUNK = 128
 
 
 @dataclass(frozen=True)

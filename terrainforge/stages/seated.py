@@ -41,6 +41,7 @@ from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay
 
 DIRECTIONS = 32     # plan directions of the support-function test of the feet's hull (error < 0.5 %)
+HULL_BLOCK = 2048   # frames per block of that test (memory only: the result does not depend on it)
 
 
 @dataclass(frozen=True)
@@ -108,8 +109,16 @@ def hull_excess(points: np.ndarray, valid: np.ndarray, query: np.ndarray) -> np.
     bound of the true distance; 0 inside; +inf with no valid point)."""
     angle = np.linspace(0.0, 2 * np.pi, DIRECTIONS, endpoint=False)
     u = np.stack([np.cos(angle), np.sin(angle)])                                       # (2, D)
-    support = np.where(valid[..., None], points @ u, -np.inf).max(axis=1)               # (T, D)
-    return np.maximum((query @ u - support).max(axis=1), 0.0)
+    out = np.empty(len(query))
+    # frames are independent: blocks of them keep the (frames, N, D) projections small (a whole
+    # 20-minute clip's would take a gigabyte); near-equal blocks, none of a single frame, whose
+    # (1, 2) @ (2, D) product BLAS computes another way (last bit)
+    for block in np.array_split(np.arange(len(query)), max(1, -(-len(query) // HULL_BLOCK))):
+        if len(block):
+            a, b = block[0], block[-1] + 1
+            support = np.where(valid[a:b, :, None], points[a:b] @ u, -np.inf).max(axis=1)  # (B, D)
+            out[a:b] = np.maximum((query[a:b] @ u - support).max(axis=1), 0.0)
+    return out
 
 
 def feet_hull_excess(replay: Replay, params: SeatedParams = SeatedParams()) -> np.ndarray:
