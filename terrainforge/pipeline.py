@@ -99,9 +99,10 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
         # hands resting on a top the body is on are no obstacle to it; a box only hands touched
         # meets the whole robot (terrainforge.hands)
         body = volume_without(whole, hands_at_tops(rep, supports, params.hands))
-        fits = grow_and_settle([f for f in fits if bears_weight(f.members, supports, params.hands)],
+        weighted = [bears_weight(f.members, supports, params.hands) for f in fits]
+        fits = grow_and_settle([f for f, w in zip(fits, weighted) if w],
                                body, supports, floor_z, travel, rep.fps, params) + \
-            grow_and_settle([f for f in fits if not bears_weight(f.members, supports, params.hands)],
+            grow_and_settle([f for f, w in zip(fits, weighted) if not w],
                             whole, supports, floor_z, travel, rep.fps, params)
     cats, clip_category = categorize(fits, supports, floor_z, params.categorize)
     primitives = tuple(to_primitive(f, c, supports) for f, c in zip(fits, cats))

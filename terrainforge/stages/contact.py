@@ -25,7 +25,8 @@ from terrainforge.kernels import onset_terms, relative_to_carrier, state_machine
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
 from terrainforge.motion import TARGET_FPS
 from terrainforge.paramspec import param
-from terrainforge.stages.evidence import Contacts, Replay, empty_contacts, foot_geoms, sole_height
+from terrainforge.stages.evidence import (Contacts, Replay, close_gaps, empty_contacts, foot_geoms,
+                                         sole_height)
 
 
 # (frame, sample) pairs whose rest points are computed at once: about 300 bytes of temporaries
@@ -272,18 +273,6 @@ def span_frames(first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.nda
     length = last - first + 1
     offsets = np.concatenate([[0], np.cumsum(length)])
     return np.repeat(first - offsets[:-1], length) + np.arange(offsets[-1]), offsets
-
-
-def close_gaps(mask: np.ndarray, width: int) -> np.ndarray:
-    """(T,) bool: runs of False of at most `width` frames between two True frames set True."""
-    out = mask.copy()
-    on = np.flatnonzero(mask)
-    if width <= 0 or len(on) < 2:
-        return out
-    gaps = np.flatnonzero((np.diff(on) > 1) & (np.diff(on) - 1 <= width))
-    for i in gaps:
-        out[on[i] + 1:on[i + 1]] = True
-    return out
 
 
 def pivot_speed(replay: Replay, geoms: list[int], params: ContactParams) -> np.ndarray:

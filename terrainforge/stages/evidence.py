@@ -168,3 +168,14 @@ def supported_share(fit: BoxFit, contacts: Contacts, lo: np.ndarray, hi: np.ndar
     inside = np.all((local[:, :2] >= lo[:2] - 1e-9) & (local[:, :2] <= hi[:2] + 1e-9), axis=1)
     return float(inside.mean()) if len(inside) else 0.0
 
+
+def close_gaps(mask: np.ndarray, width: int) -> np.ndarray:
+    """(T,) bool: runs of False of at most `width` frames between two True frames set True."""
+    out = mask.copy()
+    on = np.flatnonzero(mask)
+    if width <= 0 or len(on) < 2:
+        return out
+    gaps = np.flatnonzero((np.diff(on) > 1) & (np.diff(on) - 1 <= width))
+    for i in gaps:
+        out[on[i] + 1:on[i + 1]] = True
+    return out

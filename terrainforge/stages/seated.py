@@ -38,7 +38,7 @@ from scipy.signal import savgol_filter
 
 from terrainforge.links import FEET, SEAT_LINKS, in_group
 from terrainforge.paramspec import param
-from terrainforge.stages.evidence import Contacts, Replay
+from terrainforge.stages.evidence import Contacts, Replay, close_gaps
 
 DIRECTIONS = 32     # plan directions of the support-function test of the feet's hull (error < 0.5 %)
 HULL_BLOCK = 2048   # frames per block of that test (memory only: the result does not depend on it)
@@ -144,15 +144,6 @@ def runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1))
 
 
-def close_short_gaps(mask: np.ndarray, width: int) -> np.ndarray:
-    """(T,) bool: runs of False of at most `width` frames between True frames set True."""
-    out = mask.copy()
-    for a, b in runs(~mask):
-        if a > 0 and b < len(mask) - 1 and b - a + 1 <= width:
-            out[a:b + 1] = True
-    return out
-
-
 def seated_runs(replay: Replay, params: SeatedParams = SeatedParams()) -> list[tuple[int, int]]:
     """(first, last) frames of each seated run (see the module doc)."""
     T, fps = replay.num_frames, replay.fps
@@ -165,7 +156,7 @@ def seated_runs(replay: Replay, params: SeatedParams = SeatedParams()) -> list[t
     level = np.abs(replay.geom_rot[:, thighs, 2, 2]).min(axis=1) < params.thigh_level if thighs \
         else np.zeros(T, bool)
     off_feet = feet_hull_excess(replay, params) > params.hull_margin
-    seated = close_short_gaps(still & level & off_feet & trunk_up(replay, params.trunk_cos, params),
+    seated = close_gaps(still & level & off_feet & trunk_up(replay, params.trunk_cos, params),
                               int(round(params.gap * fps)))
     out = []
     for a, b in runs(seated):
