@@ -36,6 +36,9 @@ REST_PAIRS = 200_000
 # intermediates, the contact stage's share of a long clip's peak (32 rather than 64: 170 MB less
 # at 20 minutes); results do not depend on it
 SAMPLE_CHUNK = 32
+# proxies whose poses (96 bytes a frame each) are computed in one pass of the replay and held while
+# their contacts are found: fewer passes against less memory; results do not depend on it
+POSE_GROUP = 10
 
 
 @dataclass(frozen=True)
@@ -375,15 +378,23 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
     T, fps = replay.num_frames, replay.fps
     if T < 3:
         return empty_contacts(replay.link_names)
-    clip = ClipEvidence.of(replay, params)
+    # the replay computes the proxies' poses when read: the feet's and the carriers' are held for
+    # the clip's evidence, then those of POSE_GROUP proxies at a time for their contacts
+    feet = [g for n in replay.link_names if in_group(n, FEET) for g in foot_geoms(replay, n)]
+    carriers = [c for c in carrier_geoms(replay, params).values() if c >= 0]
+    clip = ClipEvidence.of(replay.with_poses(feet + carriers), params)
     blocks = []     # position, normal, link, sample, first, last, rest of each chunk's contacts
-    for g in np.unique(replay.sample_geom):
-        poses = proxy_kinematics(replay, g, params)
-        in_geom = np.flatnonzero(replay.sample_geom == g)
-        # near-equal chunks: none of a single sample, whose (T, 1) reductions numpy would sum
-        # pairwise instead of frame by frame
-        for index in np.array_split(in_geom, -(-len(in_geom) // SAMPLE_CHUNK)):
-            blocks += proxy_contacts(replay, g, index, len(in_geom), poses, clip, params)
+    proxies = np.unique(replay.sample_geom)
+    for group in np.array_split(proxies, max(1, -(-len(proxies) // POSE_GROUP))):
+        held = replay.with_poses(group)
+        for g in group:
+            poses = proxy_kinematics(held, g, params)
+            in_geom = np.flatnonzero(replay.sample_geom == g)
+            # near-equal chunks: none of a single sample, whose (T, 1) reductions numpy would sum
+            # pairwise instead of frame by frame
+            for index in np.array_split(in_geom, -(-len(in_geom) // SAMPLE_CHUNK)):
+                blocks += proxy_contacts(held, g, index, len(in_geom), poses, clip, params)
+        del held
     if sum(len(b[0]) for b in blocks) == 0:
         return empty_contacts(replay.link_names)
     position, normal, link, sample, first, last, rest = (np.concatenate(c) for c in zip(*blocks))

@@ -8,11 +8,56 @@ tested and changed alone.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from terrainforge.geometry import capsule_signed_distance, lowest_point
+
+
+class FramePoses:
+    """The collision geoms' world positions (T, G, 3) or rotations (T, G, 3, 3) over a clip's frames,
+    computed when read instead of held (96 bytes a geom a frame, most of a long clip's replay).
+
+    Reads as the array would with a frame index first (a slice, an int or an int array) and
+    optionally a geom index (int, list or int array) and component indices after it:
+    `poses[:, g]`, `poses[frames, g]`, `poses[:, geoms, 2, 2]`, `poses[frame, sample_geom]`,
+    `poses[frames]`. `compute(frames, geoms)` gives (pos, rot) for an int frame array (F,) and
+    distinct geoms (k,): ((F, k, 3), (F, k, 3, 3)), the values a held array would hold bit for
+    bit. `held` maps some geoms to their poses at all frames, computed once (`Replay.with_poses`)."""
+
+    def __init__(self, compute: Callable, shape: tuple, part: int, held: dict | None = None):
+        self.compute, self.shape, self.part, self.held = compute, tuple(shape), part, held or {}
+        self.ndim = len(self.shape)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, key):
+        key = key if isinstance(key, tuple) else (key,)
+        frames, geoms, tail = key[0], key[1] if len(key) > 1 else slice(None), key[2:]
+        T, G = self.shape[:2]
+        one_geom = isinstance(geoms, (int, np.integer))
+        wanted = np.arange(G)[geoms] if isinstance(geoms, slice) else np.atleast_1d(np.asarray(geoms, int))
+        if wanted.ndim != 1:
+            raise IndexError("FramePoses: a geom index must be an int, a slice or a 1-D index")
+        one_frame = isinstance(frames, (int, np.integer))
+        frame_index = np.arange(T)[frames] if isinstance(frames, slice) else np.atleast_1d(np.asarray(frames, int))
+        if frame_index.ndim != 1 or not (one_frame or one_geom or isinstance(frames, slice)
+                                         or isinstance(geoms, slice)):
+            raise IndexError("FramePoses: frames and geoms cannot both be index arrays")
+        distinct, inverse = np.unique(wanted, return_inverse=True)
+        if all(int(g) in self.held for g in distinct):
+            values = np.stack([self.held[int(g)][self.part][frame_index] for g in distinct], axis=1)
+        else:
+            values = self.compute(frame_index, distinct)[self.part]
+        values = values[:, inverse.reshape(-1)]                         # (F, k, ...)
+        if one_geom:
+            values = values[:, 0]
+        if one_frame:
+            values = values[0]
+        return values[(slice(None),) * (2 - one_geom - one_frame) + tail] if tail else values
 
 
 @dataclass(frozen=True)
@@ -29,7 +74,7 @@ class Replay:
     sample_local: np.ndarray            # (S, 3) position in the geom frame
     normal_local: np.ndarray            # (S, 3) outward normal in the geom frame
     root_pos: np.ndarray                # (T, 3) the floating base's position
-    geom_pos: np.ndarray                # (T, G, 3) collision geoms only
+    geom_pos: np.ndarray                # (T, G, 3) collision geoms only (or FramePoses: computed when read)
     geom_rot: np.ndarray                # (T, G, 3, 3)
 
     @property
@@ -40,6 +85,20 @@ class Replay:
         """This replay without the collision geoms' poses (geom_pos and geom_rot: 3.2 KB a frame,
         most of a long clip's replay), for stages that read only the capsule segments."""
         return replace(self, geom_pos=None, geom_rot=None)
+
+    def with_poses(self, geoms) -> "Replay":
+        """This replay with the poses of the given geoms at all frames held (computed in one pass),
+        for a stage that reads them over and over; the others are still computed when read. A
+        replay whose poses are arrays is returned as it is."""
+        if not isinstance(self.geom_pos, FramePoses):
+            return self
+        geoms = np.unique(np.asarray(list(geoms), int))
+        if len(geoms) == 0:
+            return self
+        pos, rot = self.geom_pos.compute(np.arange(self.num_frames), geoms)
+        held = {int(g): (pos[:, i], rot[:, i]) for i, g in enumerate(geoms)}
+        return replace(self, geom_pos=FramePoses(self.geom_pos.compute, self.geom_pos.shape, 0, held),
+                       geom_rot=FramePoses(self.geom_rot.compute, self.geom_rot.shape, 1, held))
 
     @property
     def num_samples(self) -> int:
@@ -118,28 +177,72 @@ class BoxFit:
     lowered: float = 0.0     # how far (m) expansion brought the top down below its contacts
 
 
+# capsules moved into a box's frame at once (`RobotVolume.near_box`): about 100 bytes of temporaries
+# each; results do not depend on it
+NEAR_BLOCK = 65536
+
+
 @dataclass(frozen=True)
 class RobotVolume:
-    """The robot's proxies at all frames, flattened to (T*G) capsules, with a KD-tree on centres."""
+    """The robot's proxies at all frames (or a block of them), flattened to (T*G) capsules, with a
+    KD-tree on centres built when `pairs` first needs it (the box growth and settling need none)."""
 
     seg_a: np.ndarray
     seg_b: np.ndarray
     radius: np.ndarray
     frame: np.ndarray          # int32 (as `link`): two (T*G) index arrays of a long clip are large
     link: np.ndarray           # link group name index per flattened capsule (-1: none)
-    tree: cKDTree
+    tree: cKDTree | None
     reach: float               # largest centre-to-surface distance of any proxy
 
     @classmethod
-    def from_replay(cls, replay: Replay, link_names: tuple[str, ...]) -> "RobotVolume":
-        T, G = replay.seg_a.shape[:2]
+    def from_replay(cls, replay: Replay, link_names: tuple[str, ...], frames: slice = slice(None),
+                    tree: bool = False) -> "RobotVolume":
+        """The volume of the replay's frames `frames` (a slice; `frame` holds the clip's frame
+        numbers); `tree`: build the KD-tree now."""
+        first, stop, _ = frames.indices(replay.num_frames)
+        seg_a, seg_b = replay.seg_a[first:stop], replay.seg_b[first:stop]
+        T, G = seg_a.shape[:2]
         link_of_geom = np.array([link_names.index(l) if l in link_names else -1 for l in replay.geom_link])
-        centres = 0.5 * (replay.seg_a + replay.seg_b)
         half = 0.5 * np.linalg.norm(replay.seg_b[0] - replay.seg_a[0], axis=1)
-        return cls(seg_a=replay.seg_a.reshape(-1, 3), seg_b=replay.seg_b.reshape(-1, 3),
-                   radius=np.tile(replay.radius, T), frame=np.repeat(np.arange(T, dtype=np.int32), G),
-                   link=np.tile(link_of_geom.astype(np.int32), T), tree=cKDTree(centres.reshape(-1, 3)),
-                   reach=float((half + replay.radius).max()))
+        volume = cls(seg_a=seg_a.reshape(-1, 3), seg_b=seg_b.reshape(-1, 3), radius=np.tile(replay.radius, T),
+                     frame=np.repeat(np.arange(first, first + T, dtype=np.int32), G),
+                     link=np.tile(link_of_geom.astype(np.int32), T), tree=None,
+                     reach=float((half + replay.radius).max()))
+        return volume.with_tree() if tree else volume
+
+    @classmethod
+    def blocks(cls, replay: Replay, link_names: tuple[str, ...], frames: int):
+        """The volumes of consecutive blocks of at most `frames` frames, one at a time, each with its
+        KD-tree: a test that reduces over (point, capsule) pairs reads them block by block with the
+        memory of one block, however long the clip."""
+        T = replay.num_frames
+        for first in range(0, T, max(1, frames)):
+            yield cls.from_replay(replay, link_names, slice(first, min(T, first + frames)), tree=True)
+
+    def with_tree(self) -> "RobotVolume":
+        if self.tree is None:
+            object.__setattr__(self, "tree", cKDTree(0.5 * (self.seg_a + self.seg_b)))
+        return self
+
+    def near_box(self, center: np.ndarray, rotation: np.ndarray, bound) -> tuple:
+        """(index, a, b): the capsules whose segment's bounding box in the box frame (ends
+        `(seg - center) @ rotation`) lies within `bound(radius)` ((n, 3) from the capsules' radii
+        (n,)) of the box's centre on every axis, with those ends; in blocks of NEAR_BLOCK capsules,
+        so that a long clip never holds its whole volume in the box frame."""
+        index, out_a, out_b = [], [], []
+        for lo in range(0, len(self.radius), NEAR_BLOCK):
+            rows = slice(lo, lo + NEAR_BLOCK)
+            a = (self.seg_a[rows] - center) @ rotation
+            b = (self.seg_b[rows] - center) @ rotation
+            limit = bound(self.radius[rows])
+            near = np.flatnonzero(~((np.minimum(a, b) > limit) | (np.maximum(a, b) < -limit)).any(axis=1))
+            index.append(near + lo)
+            out_a.append(a[near])
+            out_b.append(b[near])
+        if not index:
+            return np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros((0, 3))
+        return np.concatenate(index), np.concatenate(out_a), np.concatenate(out_b)
 
     def pairs(self, points: np.ndarray, extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
         """(point index, capsule index) of every capsule whose bounding sphere holds the point, in
@@ -147,7 +250,8 @@ class RobotVolume:
         Python list per point."""
         if len(points) == 0:
             return np.zeros(0, int), np.zeros(0, int)
-        found = cKDTree(points).sparse_distance_matrix(self.tree, self.reach + extra, output_type="ndarray")
+        found = cKDTree(points).sparse_distance_matrix(self.with_tree().tree, self.reach + extra,
+                                                       output_type="ndarray")
         return found["i"].astype(int), found["j"].astype(int)
 
     def signed_distance(self, point_index, capsule_index, points) -> np.ndarray:

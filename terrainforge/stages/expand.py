@@ -160,42 +160,42 @@ class LocalCapsules:
 
 def local_capsules(fit: BoxFit, volume: RobotVolume, contacts: Contacts, params: ExpandParams,
                    reach: np.ndarray) -> LocalCapsules:
-    a = (volume.seg_a - fit.center) @ fit.rotation
-    b = (volume.seg_b - fit.center) @ fit.rotation
-    bound = reach + volume.radius[:, None]
-    near = ~((np.minimum(a, b) > bound) | (np.maximum(a, b) < -bound)).any(axis=1)
-    tol = np.minimum(params.tolerance, params.tolerance_share * volume.radius)
+    # the proxies near the box first (`near_box`, in blocks), then their tolerances: the whole
+    # volume is never held in the box frame
+    near, a, b = volume.near_box(fit.center, fit.rotation, lambda r: reach + r[:, None])
+    radius, link, frame = volume.radius[near], volume.link[near], volume.frame[near]
+    last = volume.frame.max() + 1
+    tol = np.minimum(params.tolerance, params.tolerance_share * radius)
     m = fit.members
     own = np.zeros(len(a), bool)
-    for link in np.unique(contacts.link[m]):
-        spans = [(f, l) for f, l, k in zip(contacts.first_frame[m], contacts.last_frame[m], contacts.link[m])
-                 if k == link]
-        frames = np.zeros(volume.frame.max() + 1, bool)
-        during = np.zeros(volume.frame.max() + 1, bool)
+    for k in np.unique(contacts.link[m]):
+        spans = [(f, l) for f, l, j in zip(contacts.first_frame[m], contacts.last_frame[m], contacts.link[m])
+                 if j == k]
+        frames = np.zeros(last, bool)
+        during = np.zeros(last, bool)
         for f, l in spans:
             frames[max(0, f - params.contact_padding):l + 1 + params.contact_padding] = True
             during[f:l + 1] = True
-        tol[(volume.link == link) & frames[volume.frame]] = params.contact_tolerance
-        if in_group(contacts.link_names[link], params.standing_links):
-            own |= (volume.link == link) & during[volume.frame]
+        tol[(link == k) & frames[frame]] = params.contact_tolerance
+        if in_group(contacts.link_names[k], params.standing_links):
+            own |= (link == k) & during[frame]
     sink, strict_sink = np.zeros(len(a)), np.zeros(len(a))
     approach = np.zeros(len(a), bool)
     if fit.horizontal:
-        resting = np.isin(volume.link, np.unique(contacts.link[m]))
+        resting = np.isin(link, np.unique(contacts.link[m]))
         sink[resting] = np.maximum(params.top_sink - tol[resting], 0.0)
         strict_sink[resting] = max(params.growth_sink - params.growth_tolerance, 0.0)
-        for link in np.unique(contacts.link[m]):
-            impact = np.zeros(volume.frame.max() + 1, bool)
-            before = np.zeros(volume.frame.max() + 1, bool)
-            for f in contacts.first_frame[m][contacts.link[m] == link]:
+        for k in np.unique(contacts.link[m]):
+            impact = np.zeros(last, bool)
+            before = np.zeros(last, bool)
+            for f in contacts.first_frame[m][contacts.link[m] == k]:
                 impact[max(0, f - params.contact_padding):f + 1 + params.contact_padding] = True
                 before[max(0, f - params.contact_padding):f] = True
-            landing = (volume.link == link) & impact[volume.frame]
+            landing = (link == k) & impact[frame]
             strict_sink[landing] = max(params.top_sink - params.growth_tolerance, 0.0)
-            approach |= (volume.link == link) & before[volume.frame]
-    return LocalCapsules(a[near], b[near], (volume.radius - tol)[near], sink[near],
-                         (volume.radius - params.growth_tolerance)[near], strict_sink[near],
-                         approach=approach[near], own=own[near])
+            approach |= (link == k) & before[frame]
+    return LocalCapsules(a, b, radius - tol, sink, radius - params.growth_tolerance, strict_sink,
+                         approach=approach, own=own)
 
 
 def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:

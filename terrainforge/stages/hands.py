@@ -23,7 +23,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from terrainforge.links import HANDS, SUPPORT_LINKS, in_group
 from terrainforge.paramspec import param
@@ -141,7 +140,7 @@ def volume_without(volume: RobotVolume, exempt: np.ndarray) -> RobotVolume:
         return volume
     a, b = volume.seg_a[keep], volume.seg_b[keep]
     return RobotVolume(seg_a=a, seg_b=b, radius=volume.radius[keep], frame=volume.frame[keep],
-                       link=volume.link[keep], tree=cKDTree(0.5 * (a + b)), reach=volume.reach)
+                       link=volume.link[keep], tree=None, reach=volume.reach)
 
 
 def bears_weight(members: np.ndarray, supports: Contacts, params: HandsParams = HandsParams()) -> bool:

@@ -29,6 +29,10 @@ from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 # place again and again would otherwise hold them all (1.9 GB on a 20-minute walk); results do
 # not depend on it
 POINT_CHUNK = 128
+# frames of the robot volume searched at once: the tests reduce over (point, capsule) pairs, so a
+# long clip is tested block by block with one block's volume and KD-tree in memory (about 4 KB a
+# frame); results do not depend on it
+VOLUME_FRAMES = 4096
 
 
 @dataclass(frozen=True)
@@ -117,9 +121,10 @@ def filter_penetrating(contacts: Contacts, replay: Replay, floor_z: float,
                        params: PenetrationParams = PenetrationParams()) -> Contacts:
     if len(contacts) == 0:
         return contacts
-    volume = RobotVolume.from_replay(replay, contacts.link_names)
     padding = int(round(params.span_padding * replay.fps))
-    bad = point_inside_robot(volume, contacts, params.margin, padding,
-                             int(round(params.landing_window * replay.fps)), params.landing_margin)
-    bad |= probe_inside_robot(volume, contacts, floor_z, params)
+    bad = np.zeros(len(contacts), bool)
+    for volume in RobotVolume.blocks(replay, contacts.link_names, VOLUME_FRAMES):
+        bad |= point_inside_robot(volume, contacts, params.margin, padding,
+                                  int(round(params.landing_window * replay.fps)), params.landing_margin)
+        bad |= probe_inside_robot(volume, contacts, floor_z, params)
     return contacts.subset(~bad)

@@ -15,7 +15,7 @@ import numpy as np
 
 from terrainforge.motion import Motion
 from terrainforge.paramspec import param
-from terrainforge.stages.evidence import Replay
+from terrainforge.stages.evidence import FramePoses, Replay
 
 # Body name -> contact link group. Bodies not listed (head, upper arms, small links) still count
 # as robot volume for the penetration tests, but carry no samples.
@@ -152,53 +152,79 @@ def _outside(model, data, h, world: np.ndarray) -> np.ndarray:
     return dist >= model.geom_size[h, 0] - 1e-6
 
 
-def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayParams()) -> Replay:
-    """Kinematic replay: world poses of every collision proxy at every frame, plus the samples."""
+class GeomKinematics:
+    """The collision geoms' world poses at any frames of a motion, by replaying those frames: what
+    `Replay.geom_pos` and `geom_rot` read (`FramePoses`), so that a replay holds no (T, G) poses.
+    mj_kinematics is deterministic: the same frame gives the same poses bit for bit."""
+
+    def __init__(self, model: mujoco.MjModel, qpos: np.ndarray, geoms: np.ndarray):
+        self.model, self.qpos, self.geoms = model, qpos, geoms
+
+    def __call__(self, frames: np.ndarray, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """((F, k, 3), (F, k, 3, 3)) poses of collision geoms `geoms` (indices into self.geoms) at
+        the frames (F,)."""
+        model, cols = self.model, self.geoms[geoms]
+        pos, rot = np.empty((len(frames), len(cols), 3)), np.empty((len(frames), len(cols), 9))
+        for start, block, geom_xpos, geom_xmat, _, _ in _kinematic_blocks(model, self.qpos, frames):
+            n = len(block)
+            pos[start:start + n], rot[start:start + n] = geom_xpos[:n, cols], geom_xmat[:n, cols]
+        return pos, rot.reshape(len(frames), len(cols), 3, 3)
+
+
+def _kinematic_blocks(model: mujoco.MjModel, qpos: np.ndarray, frames):
+    """(start, frames, geom_xpos, geom_xmat, xpos, xmat) per block of REPLAY_BLOCK frames: MjData's
+    arrays copied for each frame of the block (its first len(frames) rows); the buffers are reused."""
     data = mujoco.MjData(model)
+    frames = np.arange(len(qpos)) if frames is None else frames
+    block = max(1, min(len(frames), REPLAY_BLOCK))
+    geom_xpos, geom_xmat = np.empty((block, model.ngeom, 3)), np.empty((block, model.ngeom, 9))
+    xpos, xmat = np.empty((block, model.nbody, 3)), np.empty((block, model.nbody, 9))
+    q, kinematics = data.qpos, mujoco.mj_kinematics
+    for start in range(0, len(frames), block):
+        chunk = frames[start:start + block]
+        for t, row in enumerate(qpos[chunk]):
+            q[:] = row
+            kinematics(model, data)
+            geom_xpos[t], geom_xmat[t], xpos[t], xmat[t] = data.geom_xpos, data.geom_xmat, data.xpos, data.xmat
+        yield start, chunk, geom_xpos, geom_xmat, xpos, xmat
+
+
+def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayParams()) -> Replay:
+    """Kinematic replay: the capsule segments of every robot volume at every frame, the samples, and
+    the collision geoms' poses (computed again when a stage reads them: `GeomKinematics`)."""
     geoms = collision_geoms(model)
     extra = [(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, body), body, spec)
              for body, specs in EXTRA_VOLUMES.items() for spec in specs]
     extra = [e for e in extra if e[0] >= 0]
     extra_body = np.array([e[0] for e in extra], int)
-    T = motion.num_frames
+    T, G = motion.num_frames, len(geoms)
     # One mj_kinematics call per frame (~3 us on the G1) is faster than forward kinematics
     # vectorised over frames in numpy (3x slower, measured); whole-array copies out of MjData
     # into a block of REPLAY_BLOCK frames, indexed once per block, keep the per-frame Python work
-    # to a minimum and memory to the geoms kept (not every visual geom of every frame).
-    pos, rot = np.empty((T, len(geoms), 3)), np.empty((T, len(geoms), 9))
-    body_pos, body_rot = np.empty((T, len(extra_body), 3)), np.empty((T, len(extra_body), 9))
-    block = max(1, min(T, REPLAY_BLOCK))
-    geom_xpos, geom_xmat = np.empty((block, model.ngeom, 3)), np.empty((block, model.ngeom, 9))
-    xpos, xmat = np.empty((block, model.nbody, 3)), np.empty((block, model.nbody, 9))
-    qpos, kinematics = data.qpos, mujoco.mj_kinematics
-    for start in range(0, T, block):
-        frames = motion.qpos[start:start + block]
-        for t, q in enumerate(frames):
-            qpos[:] = q
-            kinematics(model, data)
-            geom_xpos[t], geom_xmat[t], xpos[t], xmat[t] = data.geom_xpos, data.geom_xmat, data.xpos, data.xmat
-        n = len(frames)
-        pos[start:start + n], rot[start:start + n] = geom_xpos[:n, geoms], geom_xmat[:n, geoms]
-        body_pos[start:start + n], body_rot[start:start + n] = xpos[:n, extra_body], xmat[:n, extra_body]
-    rot, body_rot = rot.reshape(T, -1, 3, 3), body_rot.reshape(T, -1, 3, 3)
-    del geom_xpos, geom_xmat, xpos, xmat
+    # to a minimum; only the segments are kept (the geoms' poses of a block are dropped with it)
     half = np.where(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE, model.geom_size[geoms, 1], 0.0)
-    axis = rot[:, :, :, 2] * half[None, :, None]
+    ends_a = np.array([e[2][0] for e in extra]).reshape(-1, 3)
+    ends_b = np.array([e[2][1] for e in extra]).reshape(-1, 3)
+    seg_a, seg_b = np.empty((T, G + len(extra), 3)), np.empty((T, G + len(extra), 3))
+    for start, frames, geom_xpos, geom_xmat, xpos, xmat in _kinematic_blocks(model, motion.qpos, None):
+        n, rows = len(frames), slice(start, start + len(frames))
+        pos, rot = geom_xpos[:n, geoms], geom_xmat[:n, geoms].reshape(n, G, 3, 3)
+        axis = rot[:, :, :, 2] * half[None, :, None]
+        seg_a[rows, :G], seg_b[rows, :G] = pos - axis, pos + axis
+        body_pos, body_rot = xpos[:n, extra_body], xmat[:n, extra_body].reshape(n, -1, 3, 3)
+        seg_a[rows, G:] = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_a)
+        seg_b[rows, G:] = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_b)
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in geoms]
     bodies = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) for g in geoms]
     links = [CONTACT_LINKS.get(b, "") if n not in NON_CONTACT_GEOMS else "" for b, n in zip(bodies, names)]
-    ends_a = np.array([e[2][0] for e in extra]).reshape(-1, 3)
-    ends_b = np.array([e[2][1] for e in extra]).reshape(-1, 3)
-    extra_a = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_a)
-    extra_b = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_b)
     link_names, s_geom, s_link, s_pos, s_nrm = cached_samples(model, params)
+    poses = GeomKinematics(model, motion.qpos, geoms)
     return Replay(
         fps=motion.fps,
         geom_names=tuple(names) + tuple(f"{e[1]}_volume" for e in extra),
         geom_link=tuple(links) + tuple(CONTACT_LINKS.get(e[1], "") for e in extra),
-        seg_a=np.concatenate([pos - axis, extra_a], axis=1),
-        seg_b=np.concatenate([pos + axis, extra_b], axis=1),
+        seg_a=seg_a, seg_b=seg_b,
         radius=np.concatenate([model.geom_size[geoms, 0], [e[2][2] for e in extra]]),
         link_names=link_names, sample_geom=s_geom, sample_link=s_link,
         sample_local=s_pos, normal_local=s_nrm, root_pos=motion.qpos[:, :3].copy(),
-        geom_pos=pos, geom_rot=rot)
+        geom_pos=FramePoses(poses, (T, G, 3), 0), geom_rot=FramePoses(poses, (T, G, 3, 3), 1))

@@ -61,11 +61,8 @@ class SettleParams:
 def proxy_samples(volume: RobotVolume, fit: BoxFit, reach: float, step: float):
     """Points along every proxy segment that comes within `reach` of the box, in the box frame,
     with their proxy's radius and the proxy's index in `volume`: ((P, 3), (P,), (P,))."""
-    a = (volume.seg_a - fit.center) @ fit.rotation
-    b = (volume.seg_b - fit.center) @ fit.rotation
-    bound = fit.half_size + (volume.radius + reach)[:, None]
-    near = np.flatnonzero(~((np.minimum(a, b) > bound) | (np.maximum(a, b) < -bound)).any(axis=1))
-    a, b, radius = a[near], b[near], volume.radius[near]
+    near, a, b = volume.near_box(fit.center, fit.rotation, lambda r: fit.half_size + (r + reach)[:, None])
+    radius = volume.radius[near]
     if len(a) == 0:
         return np.zeros((0, 3)), np.zeros(0), np.zeros(0, int)
     length = np.linalg.norm(b - a, axis=1).max()
