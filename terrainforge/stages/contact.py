@@ -35,7 +35,7 @@ REST_PAIRS = 200_000
 # samples of one proxy processed at once: a few (T, SAMPLE_CHUNK, 3) float32 arrays and their
 # intermediates, the contact stage's share of a long clip's peak (32 rather than 64: 170 MB less
 # at 20 minutes); results do not depend on it
-SAMPLE_CHUNK = 32
+SAMPLE_CHUNK = 16
 # proxies whose poses (96 bytes a frame each) are computed in one pass of the replay and held while
 # their contacts are found: fewer passes against less memory; results do not depend on it
 POSE_GROUP = 10

@@ -165,15 +165,16 @@ class GeomKinematics:
         the frames (F,)."""
         model, cols = self.model, self.geoms[geoms]
         pos, rot = np.empty((len(frames), len(cols), 3)), np.empty((len(frames), len(cols), 9))
-        for start, block, geom_xpos, geom_xmat, _, _ in _kinematic_blocks(model, self.qpos, frames):
+        for start, block, geom_xpos, geom_xmat, _, _ in _kinematic_blocks(model, self.qpos, frames, False):
             n = len(block)
             pos[start:start + n], rot[start:start + n] = geom_xpos[:n, cols], geom_xmat[:n, cols]
         return pos, rot.reshape(len(frames), len(cols), 3, 3)
 
 
-def _kinematic_blocks(model: mujoco.MjModel, qpos: np.ndarray, frames):
+def _kinematic_blocks(model: mujoco.MjModel, qpos: np.ndarray, frames, bodies: bool = True):
     """(start, frames, geom_xpos, geom_xmat, xpos, xmat) per block of REPLAY_BLOCK frames: MjData's
-    arrays copied for each frame of the block (its first len(frames) rows); the buffers are reused."""
+    arrays copied for each frame of the block (its first len(frames) rows; the bodies' only with
+    `bodies`); the buffers are reused."""
     data = mujoco.MjData(model)
     frames = np.arange(len(qpos)) if frames is None else frames
     block = max(1, min(len(frames), REPLAY_BLOCK))
@@ -185,7 +186,9 @@ def _kinematic_blocks(model: mujoco.MjModel, qpos: np.ndarray, frames):
         for t, row in enumerate(qpos[chunk]):
             q[:] = row
             kinematics(model, data)
-            geom_xpos[t], geom_xmat[t], xpos[t], xmat[t] = data.geom_xpos, data.geom_xmat, data.xpos, data.xmat
+            geom_xpos[t], geom_xmat[t] = data.geom_xpos, data.geom_xmat
+            if bodies:
+                xpos[t], xmat[t] = data.xpos, data.xmat
         yield start, chunk, geom_xpos, geom_xmat, xpos, xmat
 
 

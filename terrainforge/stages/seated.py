@@ -99,8 +99,13 @@ def volume_centroid(replay: Replay) -> np.ndarray:
     length = np.linalg.norm(replay.seg_b[0] - replay.seg_a[0], axis=1)              # (V,)
     r = replay.radius
     weight = np.pi * r ** 2 * length + 4.0 / 3.0 * np.pi * r ** 3                      # (V,)
-    centre = 0.5 * (replay.seg_a + replay.seg_b)                                       # (T, V, 3)
-    return np.einsum("tvi,v->ti", centre, weight) / weight.sum()
+    out = np.empty((replay.num_frames, 3))
+    # in blocks of HULL_BLOCK frames: (T, V, 3) centres of a long clip are large (memory only)
+    for a in range(0, replay.num_frames, HULL_BLOCK):
+        rows = slice(a, a + HULL_BLOCK)
+        centre = 0.5 * (replay.seg_a[rows] + replay.seg_b[rows])                       # (B, V, 3)
+        out[rows] = np.einsum("tvi,v->ti", centre, weight) / weight.sum()
+    return out
 
 
 def hull_excess(points: np.ndarray, valid: np.ndarray, query: np.ndarray) -> np.ndarray:
