@@ -13,6 +13,7 @@ import numpy as np
 
 from terrainforge.dataset import ClipRecord, Primitive
 from terrainforge.geometry import matrix_to_quat
+from terrainforge.memory import release_memory
 from terrainforge.motion import Motion
 from terrainforge.params import PipelineParams
 from terrainforge.stages.categorize import categorize
@@ -81,9 +82,11 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
                     object_pose: np.ndarray | None = None) -> Annotation:
     contacts, on_object = drop_object_contacts(detect_contacts(rep, params.contact), rep, object_pose,
                                                params.objects)
+    release_memory()
     floor_z = estimate_floor(contacts, rep, params.floor)
     _, candidates = split_floor(contacts, floor_z, params.floor)
     candidates, _ = seated_supports(candidates, rep, floor_z, params.floor.band, params.seated)
+    release_memory()
     candidates = drop_hanging(candidates, rep, params.hands)
     candidates = plausible_supports(candidates, params.contact)
     supports = filter_penetrating(candidates, rep, floor_z, params.penetration)
