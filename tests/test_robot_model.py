@@ -6,6 +6,7 @@ import numpy as np
 
 from constructed import hop_onto
 from terrainforge.robot import load_robot
+from terrainforge.stages.evidence import FramePoses
 from terrainforge.stages.replay import replay
 
 
@@ -17,6 +18,8 @@ def test_collision_only_model_replays_pose_for_pose_like_the_full_model(g1_model
     full, lean = replay(motion, g1_model), replay(motion, light)
     for field in dataclasses.fields(full):
         a, b = getattr(full, field.name), getattr(lean, field.name)
+        if isinstance(a, FramePoses):           # the geoms' poses, replayed when read
+            a, b = a[:], b[:]
         if isinstance(a, np.ndarray):
             assert a.dtype == b.dtype and np.array_equal(a, b), field.name
         else:

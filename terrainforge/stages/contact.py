@@ -33,8 +33,8 @@ from terrainforge.stages.evidence import (Contacts, Replay, close_gaps, empty_co
 # each, so a stance group holds 60 MB however long the clip (it changes no result)
 REST_PAIRS = 200_000
 # samples of one proxy processed at once: a few (T, SAMPLE_CHUNK, 3) float32 arrays and their
-# intermediates, the contact stage's share of a long clip's peak (32 rather than 64: 170 MB less
-# at 20 minutes); results do not depend on it
+# intermediates, the contact stage's share of a long clip's peak (16 rather than 32: about 100 MB
+# less at 20 minutes, 32 rather than 64 saved 170 MB); results do not depend on it
 SAMPLE_CHUNK = 16
 # proxies whose poses (96 bytes a frame each) are computed in one pass of the replay and held while
 # their contacts are found: fewer passes against less memory; results do not depend on it

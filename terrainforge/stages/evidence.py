@@ -43,6 +43,7 @@ class FramePoses:
         if wanted.ndim != 1:
             raise IndexError("FramePoses: a geom index must be an int, a slice or a 1-D index")
         one_frame = isinstance(frames, (int, np.integer))
+        frames = np.flatnonzero(frames) if getattr(frames, "dtype", None) == bool else frames
         frame_index = np.arange(T)[frames] if isinstance(frames, slice) else np.atleast_1d(np.asarray(frames, int))
         if frame_index.ndim != 1 or not (one_frame or one_geom or isinstance(frames, slice)
                                          or isinstance(geoms, slice)):
@@ -57,7 +58,8 @@ class FramePoses:
             values = values[:, 0]
         if one_frame:
             values = values[0]
-        return values[(slice(None),) * (2 - one_geom - one_frame) + tail] if tail else values
+        values = values[(slice(None),) * (2 - one_geom - one_frame) + tail] if tail else values
+        return np.ascontiguousarray(values)     # as numpy's advanced indexing gives it
 
 
 @dataclass(frozen=True)
