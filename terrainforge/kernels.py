@@ -19,25 +19,27 @@ from numba import njit
 
 @njit(cache=True, nogil=True)
 def _onsets(vel, nrm, first, second, limits, width, still_n, still_t, alignment, zero):
-    T, K = vel.shape[0], vel.shape[1]
+    # component-major (T, 3, K) arrays: the inner loop over samples reads each component
+    # contiguously (the layout `_at` computes them in), which the compiler vectorises
+    T, K = vel.shape[0], vel.shape[2]
     start = np.empty((T, K), np.bool_)
     v_t = np.empty((T, K), vel.dtype)
     for t in range(T):
         for k in range(K):
-            v0, v1, v2 = vel[t, k, 0], vel[t, k, 1], vel[t, k, 2]
-            n0, n1, n2 = nrm[t, k, 0], nrm[t, k, 1], nrm[t, k, 2]
+            v0, v1, v2 = vel[t, 0, k], vel[t, 1, k], vel[t, 2, k]
+            n0, n1, n2 = nrm[t, 0, k], nrm[t, 1, k], nrm[t, 2, k]
             v_n = (v0 * n0 + v1 * n1) + v2 * n2
             t0, t1, t2 = v0 - v_n * n0, v1 - v_n * n1, v2 - v_n * n2
             speed = np.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
             v_t[t, k] = speed
-            start[t, k] = (abs(v_n) < still_n) and (speed < still_t)
+            start[t, k] = (abs(v_n) < still_n) & (speed < still_t)
     measure = np.empty((T, K), vel.dtype)
     for m in range(len(limits)):
         acc, limit = first if m == 0 else second, limits[m]
         for t in range(T):
             for k in range(K):
-                a0, a1, a2 = acc[t, k, 0], acc[t, k, 1], acc[t, k, 2]
-                n0, n1, n2 = nrm[t, k, 0], nrm[t, k, 1], nrm[t, k, 2]
+                a0, a1, a2 = acc[t, 0, k], acc[t, 1, k], acc[t, 2, k]
+                n0, n1, n2 = nrm[t, 0, k], nrm[t, 1, k], nrm[t, 2, k]
                 a_n = (a0 * n0 + a1 * n1) + a2 * n2
                 aligned = -a_n >= alignment * np.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
                 measure[t, k] = -a_n if aligned else zero      # np.where(aligned, -a_n, 0.0)
@@ -53,6 +55,12 @@ def _onsets(vel, nrm, first, second, limits, width, still_n, still_t, alignment,
     return start, v_t
 
 
+def component_major(x: np.ndarray) -> np.ndarray:
+    """A (T, K, 3) array as a C-contiguous (T, 3, K) one: free for what `_at` returns (its
+    transpose), a copy otherwise."""
+    return np.ascontiguousarray(x.transpose(0, 2, 1))
+
+
 def onset_terms(vel: np.ndarray, nrm: np.ndarray, accs: tuple, limits: tuple, width: int,
                 still_normal: float, still_tangent: float, alignment: float) -> tuple[np.ndarray, np.ndarray]:
     """(start allowed, tangential speed), both (T, K), from velocities and normals (T, K, 3) and the
@@ -63,8 +71,10 @@ def onset_terms(vel: np.ndarray, nrm: np.ndarray, accs: tuple, limits: tuple, wi
     dtype = vel.dtype.type
     # two array arguments, not a tuple: numba indexes a tuple only when its items share one
     # layout, and copying the measures to one layout costs more than the kernel
-    return _onsets(vel, nrm, accs[0], accs[-1], np.array(limits, vel.dtype), int(width), dtype(still_normal),
-                   dtype(still_tangent), dtype(alignment), dtype(0.0))
+    first = component_major(accs[0])
+    second = first if len(accs) == 1 else component_major(accs[-1])
+    return _onsets(component_major(vel), component_major(nrm), first, second, np.array(limits, vel.dtype),
+                   int(width), dtype(still_normal), dtype(still_tangent), dtype(alignment), dtype(0.0))
 
 
 @njit(cache=True, nogil=True)

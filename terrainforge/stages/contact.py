@@ -251,20 +251,36 @@ def rest_points(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray,
     under the axis point (r / cos(tilt) below it; tilts beyond acos(min_cos) count as that), as for
     a long shin that rests on a platform near one end and slopes down past its edge. Pairs, not a
     frame range: one call serves all of a proxy's contact spans (their frames concatenated)."""
+    return _rest(replay, g, frames, local, min_cos, reach, grid=False)
+
+
+def rest_grid(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray,
+              min_cos: float, reach: float) -> np.ndarray:
+    """(N, K, 3) rest points (as `rest_points`) of every sample `local` (K, 3) at every frame
+    `frames` (N,): the frame terms once per frame, the same values as the pairs one by one."""
+    return _rest(replay, g, frames, local, min_cos, reach, grid=True)
+
+
+def _rest(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray, min_cos: float, reach: float,
+          grid: bool) -> np.ndarray:
+    # elementwise in every (frame, sample) pair: the grid broadcasts the per-frame terms (N, 1, .)
+    # against the per-sample ones (1, K, .), the same operations in the same order as the pairs
     half = 0.5 * float(np.linalg.norm(replay.seg_b[0, g] - replay.seg_a[0, g]))
     radius = float(replay.radius[g])
     s = np.clip(local[:, 2], -half, half)
     cap = np.abs(local[:, 2]) > half + 1e-9
     pos = replay.geom_pos[frames, g]                     # (N, 3)
-    axis = replay.geom_rot[frames, g][:, :, 2]          # (N, 3)
-    centre = pos + axis * s[:, None]
-    drop = np.where(cap, radius, radius / np.maximum(np.sqrt(np.maximum(1.0 - axis[:, 2] ** 2, 0.0)), min_cos))
-    centre[:, 2] -= drop
+    axis = replay.geom_rot[frames, g, :, 2]              # (N, 3)
+    tilt = radius / np.maximum(np.sqrt(np.maximum(1.0 - axis[:, 2] ** 2, 0.0)), min_cos)
     low_end = pos - np.sign(axis[:, 2:3] + 1e-12) * half * axis        # (N, 3)
     low_end[:, 2] -= radius
-    plan = centre[:, :2] - low_end[:, :2]
-    near = (np.sqrt((plan * plan).sum(axis=-1)) <= reach) & (low_end[:, 2] < centre[:, 2])
-    return np.where(near[:, None], low_end, centre)
+    if grid:
+        pos, axis, tilt, low_end = pos[:, None], axis[:, None], tilt[:, None], low_end[:, None]
+    centre = pos + axis * s[:, None]
+    centre[..., 2] -= np.where(cap, radius, tilt)
+    plan = centre[..., :2] - low_end[..., :2]
+    near = (np.sqrt((plan * plan).sum(axis=-1)) <= reach) & (low_end[..., 2] < centre[..., 2])
+    return np.where(near[..., None], low_end, centre)
 
 
 def span_frames(first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -345,12 +361,31 @@ def stance_means(replay: Replay, g: int, spans, local: np.ndarray, nrm: np.ndarr
     batching (np.add.reduceat over a 3-D array adds in another order)."""
     first, last = (np.array(c) for c in zip(*spans))
     frames, offsets = span_frames(first, last)
-    K = len(local)
-    rest = rest_points(replay, g, np.repeat(frames, K), np.tile(local, (len(frames), 1)),
-                       params.rest_min_cos, params.rest_reach).reshape(len(frames), K, 3)
+    rest = rest_grid(replay, g, frames, local, params.rest_min_cos, params.rest_reach)
     up = nrm[frames, :, 2]
     pieces = list(zip(offsets[:-1], offsets[1:]))
     return [rest[i:j].mean(axis=0) for i, j in pieces], [up[i:j].mean(axis=0) for i, j in pieces]
+
+
+def stance_contacts(replay: Replay, g: int, index: np.ndarray, local: np.ndarray, nrm: np.ndarray,
+                    group, levels: np.ndarray, ks: np.ndarray, firsts: np.ndarray, lasts: np.ndarray,
+                    params: ContactParams) -> tuple[tuple, np.ndarray]:
+    """The stance contacts of one group of a foot's stances (first, last frame; sole `levels`, one
+    each) on the samples `index` of proxy g, as one block of (position, normal, link, sample,
+    first, last, rest) arrays, stance by stance, and which of the impact spans (column ks, frames
+    firsts..lasts) they replace: those of a sole sample that overlap one of its stances."""
+    rests, nzs = stance_means(replay, g, group, local, nrm, params)
+    rest, nz = np.stack(rests), np.stack(nzs)                        # (n, K, 3), (n, K)
+    sole = (rest[:, :, 2] <= levels[:, None] + params.sole_band) & (nz < 0.5)      # (n, K)
+    a, b = (np.array(c, np.int64) for c in zip(*group))
+    # the stances are sorted and disjoint: those overlapping a span form the range lo..hi
+    lo, hi = np.searchsorted(b, firsts, "left"), np.searchsorted(a, lasts, "right")
+    count = np.concatenate([np.zeros((1, sole.shape[1]), np.int64), np.cumsum(sole, axis=0)])
+    replaced = (count[np.maximum(hi, lo), ks] - count[lo, ks]) > 0
+    s, k = np.nonzero(sole)
+    n = len(s)
+    return (rest[s, k], np.tile([0.0, 0.0, -1.0], (n, 1)), replay.sample_link[index[k]], index[k],
+            a[s], b[s], rest[s, k]), replaced
 
 
 def inside_ankle(replay: Replay, g: int, local: np.ndarray, link: str, params: ContactParams) -> np.ndarray:
@@ -398,7 +433,7 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
 class ClipEvidence:
     """What every proxy's contacts read from the whole clip: the lowest sample at the first frame,
     the root's acceleration, link roles, carriers (with their smoothed pose and its second
-    derivative, (T, 12) each) and the feet's stances and sole heights."""
+    derivative, (T, 12) each) and the feet's stances with their sole levels."""
 
     lowest: float
     root_vel: np.ndarray
@@ -408,7 +443,7 @@ class ClipEvidence:
     carrier_of: dict
     carrier_pose: dict
     stances: dict
-    soles: dict
+    levels: dict        # per foot, the median sole height over each of its stances
 
     @classmethod
     def of(cls, replay: Replay, params: ContactParams) -> "ClipEvidence":
@@ -422,7 +457,13 @@ class ClipEvidence:
                    carrier_of=carrier_of,
                    carrier_pose={c: proxy_kinematics(replay, c, params)[0:3:2]
                                  for c in set(carrier_of.values()) if c >= 0},
-                   stances=stances, soles={f: sole_height(replay, foot_geoms(replay, f)) for f in stances})
+                   stances=stances, levels={f: stance_levels(sole_height(replay, foot_geoms(replay, f)), spans)
+                                            for f, spans in stances.items()})
+
+
+def stance_levels(sole: np.ndarray, spans) -> np.ndarray:
+    """(n,) median of the sole height (T,) over each stance (first, last frame)."""
+    return np.array([float(np.median(sole[a:b + 1])) for a, b in spans], float)
 
 
 def proxy_kinematics(replay: Replay, g: int, params: ContactParams) -> tuple[np.ndarray, ...]:
@@ -476,18 +517,18 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, samples: int, pose
     keep = lasts - firsts + 1 >= np.where((lasts == T - 1) & seat, min_frames, shortest)
     name = replay.link_names[link]
     blocks = []
-    for group in stance_groups(clip.stances.get(name, ()), len(local), REST_PAIRS):
+    stances, levels = clip.stances.get(name, ()), clip.levels.get(name)
+    done = 0
+    for group in stance_groups(stances, len(local), REST_PAIRS):
         # the foot's samples that would rest on its lowest level stand for the whole stance (a
         # retargeted foot may stand pitched, even on its tip); impact spans of theirs within it
         # go (a rolling foot's, with tilted mean normals)
-        for (a, b), rest, nz in zip(group, *stance_means(replay, g, group, local, nrm, params)):
-            level = float(np.median(clip.soles[name][a:b + 1]))
-            sole = np.flatnonzero((rest[:, 2] <= level + params.sole_band) & (nz < 0.5))
-            keep &= ~(np.isin(ks, sole) & (firsts <= b) & (lasts >= a))
-            # a stance bears weight: its support faces up and lies where the foot rests
-            n = len(sole)
-            blocks.append((rest[sole], np.tile([0.0, 0.0, -1.0], (n, 1)), replay.sample_link[index[sole]],
-                           index[sole], np.full(n, a), np.full(n, b), rest[sole]))
+        # a stance bears weight: its support faces up and lies where the foot rests
+        block, replaced = stance_contacts(replay, g, index, local, nrm, group, levels[done:done + len(group)],
+                                          ks, firsts, lasts, params)
+        done += len(group)
+        keep &= ~replaced
+        blocks.append(block)
     ks, firsts, lasts = ks[keep], firsts[keep], lasts[keep]
     # spans in groups of at most REST_PAIRS frames (a longer span alone): each span's means are
     # its own segment sums, so the grouping changes no result
