@@ -14,7 +14,38 @@ this module; a fresh process loads them on first use (about 0.36 CPU-s).
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+
+@intrinsic
+def _fma32(typingctx, a, b, c):
+    """float32 a * b + c rounded once (LLVM's fma): the step of the float32 matrix products
+    (OpenBLAS's sgemm kernels accumulate with fused multiply-adds)."""
+    sig = types.float32(types.float32, types.float32, types.float32)
+
+    def codegen(context, builder, signature, args):
+        f = ir.FloatType()
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(f, [f, f, f]), "llvm.fma.f32")
+        return builder.call(fn, args)
+    return sig, codegen
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _posed(pose, local, t, out):
+    # out (3, K): the points `local` (K, 3) under the pose row t ((T, 12) float32: position,
+    # row-major rotation) as `contact._at` computes them, one (3T, 4) @ (4, K) float32 product:
+    # the products of each row with (x, y, z, 1) fused into one running sum, term by term
+    K = local.shape[0]
+    for i in range(3):
+        r0, r1, r2, o = pose[t, 3 + 3 * i], pose[t, 4 + 3 * i], pose[t, 5 + 3 * i], pose[t, i]
+        for k in range(K):
+            acc = r0 * local[k, 0]
+            acc = _fma32(r1, local[k, 1], acc)
+            acc = _fma32(r2, local[k, 2], acc)
+            out[i, k] = _fma32(o, np.float32(1.0), acc)
 
 
 @njit(cache=True, nogil=True)
@@ -53,6 +84,59 @@ def _onsets(vel, nrm, first, second, limits, width, still_n, still_t, alignment,
                             best = measure[s, k]
                     start[t, k] = best > limit
     return start, v_t
+
+
+@njit(cache=True, nogil=True)
+def _posed_onsets(vel_pose, acc_pose, local, nrm, limit, width, still_n, still_t, alignment, zero):
+    # `_onsets` with one impact measure, the samples' velocities and accelerations computed from
+    # their proxy's pose derivatives frame by frame instead of read from (T, 3, K) arrays
+    T, K = nrm.shape[0], nrm.shape[2]
+    start = np.empty((T, K), np.bool_)
+    v_t = np.empty((T, K), np.float32)
+    measure = np.empty((T, K), np.float32)
+    row = np.empty((3, K), np.float32)
+    for t in range(T):
+        _posed(vel_pose, local, t, row)
+        for k in range(K):
+            v0, v1, v2 = row[0, k], row[1, k], row[2, k]
+            n0, n1, n2 = nrm[t, 0, k], nrm[t, 1, k], nrm[t, 2, k]
+            v_n = (v0 * n0 + v1 * n1) + v2 * n2
+            t0, t1, t2 = v0 - v_n * n0, v1 - v_n * n1, v2 - v_n * n2
+            speed = np.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+            v_t[t, k] = speed
+            start[t, k] = (abs(v_n) < still_n) & (speed < still_t)
+        _posed(acc_pose, local, t, row)
+        for k in range(K):
+            a0, a1, a2 = row[0, k], row[1, k], row[2, k]
+            n0, n1, n2 = nrm[t, 0, k], nrm[t, 1, k], nrm[t, 2, k]
+            a_n = (a0 * n0 + a1 * n1) + a2 * n2
+            aligned = -a_n >= alignment * np.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
+            measure[t, k] = -a_n if aligned else zero
+    for t in range(T):
+        for k in range(K):
+            if start[t, k]:
+                best = measure[t, k]
+                for s in range(max(0, t - width + 1), t):
+                    if measure[s, k] > best:
+                        best = measure[s, k]
+                start[t, k] = best > limit
+    return start, v_t
+
+
+def posed_onset_terms(vel_pose: np.ndarray, acc_pose: np.ndarray, local: np.ndarray, nrm: np.ndarray,
+                      limit: float, width: int, still_normal: float, still_tangent: float,
+                      alignment: float) -> tuple[np.ndarray, np.ndarray]:
+    """`onset_terms` with one impact measure for the samples `local` (K, 3) of one proxy, from the
+    proxy's pose derivatives (T, 12) (position, row-major rotation) rather than the samples'
+    velocities and accelerations (T, K, 3), which are never held: the same float32 values as
+    `contact._at` gives them (fused multiply-adds as in its matrix product; K >= 2, where
+    numpy's product is a matrix product)."""
+    if len(local) < 2:
+        raise ValueError("posed onsets need two samples or more (one is a matrix-vector product)")
+    f32 = np.float32
+    return _posed_onsets(np.ascontiguousarray(vel_pose, f32), np.ascontiguousarray(acc_pose, f32),
+                         np.ascontiguousarray(local, f32), component_major(nrm), f32(limit), int(width),
+                         f32(still_normal), f32(still_tangent), f32(alignment), f32(0.0))
 
 
 def component_major(x: np.ndarray) -> np.ndarray:
@@ -140,3 +224,149 @@ def relative_to_carrier(acc: np.ndarray, smooth: np.ndarray, smooth_pose: np.nda
     smoothed pose and its second derivative are (T, 12) (position, row-major rotation)."""
     return _relative_to_carrier(acc, smooth, np.ascontiguousarray(smooth_pose, np.float64),
                                 np.ascontiguousarray(acc_pose, np.float64))
+
+
+@njit(cache=True, nogil=True)
+def _pairwise_block(x, lo, n, i):
+    # numpy's pairwise sum of at most 128 terms: a plain loop below 8, else eight interleaved
+    # partial sums, combined as a tree, then the remainder
+    if n < 8:
+        res = 0.0
+        for j in range(lo, lo + n):
+            res += x[j, i]
+        return res
+    r0, r1, r2, r3 = x[lo, i], x[lo + 1, i], x[lo + 2, i], x[lo + 3, i]
+    r4, r5, r6, r7 = x[lo + 4, i], x[lo + 5, i], x[lo + 6, i], x[lo + 7, i]
+    j = 8
+    while j < n - (n % 8):
+        r0 += x[lo + j, i]
+        r1 += x[lo + j + 1, i]
+        r2 += x[lo + j + 2, i]
+        r3 += x[lo + j + 3, i]
+        r4 += x[lo + j + 4, i]
+        r5 += x[lo + j + 5, i]
+        r6 += x[lo + j + 6, i]
+        r7 += x[lo + j + 7, i]
+        j += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while j < n:
+        res += x[lo + j, i]
+        j += 1
+    return res
+
+
+@njit(cache=True, nogil=True)
+def _pairwise(x, lo, n, i):
+    """numpy's pairwise sum of x[lo:lo + n, i] (float64; its loop for a reduction along a strided
+    axis): blocks of at most 128 terms, longer runs halved (at a multiple of 8) and the halves'
+    sums added. Its recursion unrolled onto a stack (numba's cache does not keep recursive
+    functions)."""
+    if n <= 128:
+        return _pairwise_block(x, lo, n, i)
+    nodes = np.empty((128, 3), np.int64)      # (start, length, visited) of the pending halves
+    sums = np.empty(128)
+    top, depth = 0, 0
+    nodes[0, 0], nodes[0, 1], nodes[0, 2] = lo, n, 0
+    top = 1
+    while top > 0:
+        top -= 1
+        a, m, seen = nodes[top, 0], nodes[top, 1], nodes[top, 2]
+        if m <= 128:
+            sums[depth] = _pairwise_block(x, a, m, i)
+            depth += 1
+        elif seen:
+            depth -= 1
+            sums[depth - 1] = sums[depth - 1] + sums[depth]
+        else:
+            half = m // 2
+            half -= half % 8
+            nodes[top, 2] = 1                   # revisit once both halves are summed
+            nodes[top + 1, 0], nodes[top + 1, 1], nodes[top + 1, 2] = a + half, m - half, 0
+            nodes[top + 2, 0], nodes[top + 2, 1], nodes[top + 2, 2] = a, half, 0
+            top += 3
+    return sums[0]
+
+
+@njit(cache=True, nogil=True)
+def _rest_means(pos, axis, offsets, s, cap, half, radius, min_cos, reach, pairwise):
+    # per frame f the proxy's pose (pos, axis (F, 3)); per span p and sample k its axial
+    # coordinate s and whether it lies on an end cap (P, K); the rest point of every (frame,
+    # sample) pair as `contact._rest` computes it, summed over each span's frames as numpy's
+    # reductions add them (`pairwise`: np.add.reduceat over a (F, 3) array, the first term then
+    # the pairwise sum of the others; else a mean over the leading axis of (F, K, 3), frame
+    # after frame) and divided by the span's length
+    P, K = s.shape
+    out = np.empty((P, K, 3))
+    points = np.empty((len(pos), 3)) if pairwise else np.empty((0, 3))
+    point = np.empty(3)
+    for p in range(P):
+        lo, hi = offsets[p], offsets[p + 1]
+        for k in range(K):
+            for f in range(lo, hi):
+                px, py, pz = pos[f, 0], pos[f, 1], pos[f, 2]
+                ax, ay, az = axis[f, 0], axis[f, 1], axis[f, 2]
+                tilt = radius / max(np.sqrt(max(1.0 - az * az, 0.0)), min_cos)
+                w = az + 1e-12
+                sign = 1.0 if w > 0 else (-1.0 if w < 0 else 0.0)
+                scale = sign * half
+                lx, ly, lz = px - scale * ax, py - scale * ay, (pz - scale * az) - radius
+                cx, cy, cz = px + ax * s[p, k], py + ay * s[p, k], pz + az * s[p, k]
+                cz = cz - (radius if cap[p, k] else tilt)
+                dx, dy = cx - lx, cy - ly
+                if (np.sqrt(dx * dx + dy * dy) <= reach) and (lz < cz):
+                    point[0], point[1], point[2] = lx, ly, lz
+                else:
+                    point[0], point[1], point[2] = cx, cy, cz
+                for i in range(3):
+                    if pairwise:
+                        points[f, i] = point[i]
+                    elif f == lo:
+                        out[p, k, i] = point[i]
+                    else:
+                        out[p, k, i] += point[i]
+            for i in range(3):
+                if pairwise:
+                    out[p, k, i] = points[lo, i] + _pairwise(points, lo + 1, hi - lo - 1, i)
+                out[p, k, i] = out[p, k, i] / (hi - lo)
+    return out
+
+
+def rest_means(pos: np.ndarray, axis: np.ndarray, offsets: np.ndarray, local: np.ndarray, half: float,
+               radius: float, min_cos: float, reach: float, pairwise: bool = False) -> np.ndarray:
+    """(P, K, 3) mean over each span's frames (offsets (P + 1,) into the frames of pos and axis,
+    the proxy's centre and axis (F, 3), float64) of the rest point of each sample (local (P, K, 3):
+    the samples of each span) on a proxy of half-length `half` and `radius`: `contact.rest_points`
+    for every (frame, sample) pair and numpy's mean over the frames, bit for bit, without the
+    (F, K, 3) grid. The mean adds as `(F, K, 3).mean(axis=0)` does, or (`pairwise`, K = 1) as
+    `np.add.reduceat` over the (F, 3) points."""
+    if pairwise and local.shape[1] != 1:
+        raise ValueError("the pairwise (reduceat) sums take one sample per span")
+    s = np.clip(local[..., 2], -half, half)
+    cap = np.abs(local[..., 2]) > half + 1e-9
+    return _rest_means(np.ascontiguousarray(pos, np.float64), np.ascontiguousarray(axis, np.float64),
+                       np.asarray(offsets, np.int64), np.ascontiguousarray(s, np.float64),
+                       np.ascontiguousarray(cap), float(half), float(radius), float(min_cos), float(reach),
+                       bool(pairwise))
+
+
+@njit(cache=True, nogil=True)
+def _span_means(x, ks, firsts, lasts):
+    P = len(ks)
+    out = np.empty((P, 3))
+    column = np.empty((x.shape[0], 1))
+    for p in range(P):
+        k, a, b = ks[p], firsts[p], lasts[p]
+        for i in range(3):
+            for t in range(a, b + 1):
+                column[t - a, 0] = np.float64(x[t, i, k])
+            # np.add.reduceat: the span's first row, plus the pairwise sum of the others
+            out[p, i] = (column[0, 0] + _pairwise(column, 1, b - a, 0)) / (b - a + 1)
+    return out
+
+
+def span_means(x: np.ndarray, ks: np.ndarray, firsts: np.ndarray, lasts: np.ndarray) -> np.ndarray:
+    """(P, 3) float64 mean of x (T, K, 3) over each span's frames firsts..lasts (inclusive) in its
+    column ks, bit for bit as np.add.reduceat(x[frames, column], ..., dtype=np.float64) / length
+    adds a span's rows (its first, then numpy's pairwise sum of the rest), without gathering them."""
+    return _span_means(component_major(x), np.asarray(ks, np.int64), np.asarray(firsts, np.int64),
+                       np.asarray(lasts, np.int64))

@@ -159,3 +159,87 @@ def test_contacts_and_penetration_do_not_depend_on_the_chunk_sizes(g1_model, mon
     monkeypatch.setattr(penetration, "POINT_CHUNK", 3)
     assert _same_contacts(contact.detect_contacts(rep), whole)
     assert _same_contacts(penetration.filter_penetrating(candidates, rep, 0.0), kept)
+
+
+def test_rest_and_span_means_match_numpys_means_of_the_rest_points_bit_for_bit(g1_model):
+    from constructed import hop_onto
+    from terrainforge.kernels import rest_means, span_means
+    from terrainforge.stages.contact import proxy_half, rest_points, span_frames
+    from terrainforge.stages.replay import replay
+
+    rep = replay(hop_onto(0.3), g1_model)
+    rng = np.random.default_rng(4)
+    T, params = rep.num_frames, ContactParams()
+    checked = 0
+    for g in np.unique(rep.sample_geom)[::4]:
+        local = rep.sample_local[rep.sample_geom == g]
+        K = len(local)
+        # spans of every length class of numpy's pairwise sum (< 8, <= 128, halved above)
+        lengths = np.minimum([1, 2, 7, 8, 9, 10, 16, 65, 128, 129, 200, 290], T)
+        firsts = rng.integers(0, T - lengths + 1)
+        lasts = firsts + lengths - 1
+        frames, offsets = span_frames(firsts, lasts)
+        pos, axis = rep.geom_pos[frames, g], rep.geom_rot[frames, g, :, 2]
+        half, radius = proxy_half(rep, g), float(rep.radius[g])
+        # a stance: every sample at every frame, numpy's mean over the frames of the (F, K, 3) grid
+        grid = rest_points(rep, g, np.repeat(frames, K), np.tile(local, (len(frames), 1)),
+                           params.rest_min_cos, params.rest_reach).reshape(len(frames), K, 3)
+        want = np.stack([grid[i:j].mean(axis=0) for i, j in zip(offsets[:-1], offsets[1:])])
+        got = rest_means(pos, axis, offsets, np.broadcast_to(local, (len(firsts), K, 3)), half, radius,
+                         params.rest_min_cos, params.rest_reach)
+        assert np.array_equal(got, want)
+        # contact spans: one sample each, np.add.reduceat over the (F, 3) pairs
+        ks = rng.integers(0, K, len(firsts))
+        column = np.repeat(ks, lasts - firsts + 1)
+        pairs = rest_points(rep, g, frames, local[column], params.rest_min_cos, params.rest_reach)
+        length = (lasts - firsts + 1)[:, None]
+        want = np.add.reduceat(pairs, offsets[:-1], axis=0, dtype=np.float64) / length
+        got = rest_means(pos, axis, offsets, local[ks][:, None], half, radius, params.rest_min_cos,
+                         params.rest_reach, pairwise=True)[:, 0]
+        assert np.array_equal(got, want)
+        # float32 tracks (T, K, 3) as `_at` gives them, their span means in float64
+        track = _at(np.concatenate([rep.geom_pos[:, g], rep.geom_rot[:, g].reshape(T, 9)], axis=1), local, True)
+        want = np.add.reduceat(track[frames, column], offsets[:-1], axis=0, dtype=np.float64) / length
+        assert np.array_equal(span_means(track, ks, firsts, lasts), want)
+        checked += 1
+    assert checked >= 3
+    # float32 values of very different magnitudes, whose float64 sums depend on the order of the
+    # additions (positions of one clip add exactly in any order)
+    T, K = 3000, 5
+    x = (rng.normal(size=(T, 3, K)) * 2.0 ** rng.integers(-40, 0, (T, 3, K))).astype(np.float32)
+    x = x.transpose(0, 2, 1)
+    lengths = np.array([1, 2, 7, 8, 9, 65, 128, 129, 130, 1000, 2999])
+    firsts = rng.integers(0, T - lengths + 1)
+    lasts, ks = firsts + lengths - 1, rng.integers(0, K, len(lengths))
+    frames, offsets = span_frames(firsts, lasts)
+    want = np.add.reduceat(x[frames, np.repeat(ks, lengths)], offsets[:-1], axis=0, dtype=np.float64)
+    assert np.array_equal(span_means(x, ks, firsts, lasts), want / lengths[:, None])
+
+
+def test_posed_onsets_match_the_onsets_of_the_samples_tracks_bit_for_bit(g1_model):
+    """The onset kernel that computes the samples' velocities and accelerations from their proxy's
+    pose derivatives against the one that reads them as `_at` gives them (float32 matrix products)."""
+    from constructed import hop_onto
+    from terrainforge.kernels import posed_onset_terms
+    from terrainforge.stages.contact import proxy_kinematics
+    from terrainforge.stages.replay import replay
+
+    rep = replay(hop_onto(0.3), g1_model)
+    params = ContactParams()
+    width = max(1, int(round(params.decel_window * rep.fps)))
+    started = 0
+    for g in np.unique(rep.sample_geom):
+        _, vel_pose, acc_pose, raw_pose = proxy_kinematics(rep, g, params)
+        index = np.flatnonzero(rep.sample_geom == g)
+        for K in sorted({2, 3, 5, min(len(index), 32)}):
+            if K > len(index):
+                continue
+            local, nrm = rep.sample_local[index[:K]], _at(raw_pose, rep.normal_local[index[:K]], False)
+            want = contact_onsets(_at(vel_pose, local, True), _at(acc_pose, local, True), nrm, rep.fps,
+                                  params, params.decel)
+            got = posed_onset_terms(vel_pose, acc_pose, local, nrm, params.decel, width,
+                                    params.still_normal_speed, params.still_tangent_speed,
+                                    params.decel_alignment)
+            assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+            started += int(want[0].sum())
+    assert started > 0                  # the hop's landing starts contacts

@@ -21,7 +21,9 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from terrainforge import paramspec
 from terrainforge.geometry import point_segment_distance
-from terrainforge.kernels import onset_terms, relative_to_carrier, state_machine
+from terrainforge.kernels import (onset_terms, posed_onset_terms, relative_to_carrier, rest_means,
+                                  state_machine)
+from terrainforge.kernels import span_means as frame_means
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
 from terrainforge.motion import TARGET_FPS
 from terrainforge.paramspec import param
@@ -354,17 +356,23 @@ def stance_groups(spans, samples: int, pairs: int) -> list[list[tuple[int, int]]
 
 
 def stance_means(replay: Replay, g: int, spans, local: np.ndarray, nrm: np.ndarray,
-                 params: ContactParams) -> tuple[list, list]:
+                 params: ContactParams) -> tuple[np.ndarray, np.ndarray]:
     """Per stance (first, last frame) of proxy g, the mean over its frames of each sample's rest
-    point (n, K, 3) and of its normal's z (n, K), float32 as the normals (T, K, 3): one rest-point
-    call for all the stances; each mean is a mean over axis 0 of its own frames, as before the
-    batching (np.add.reduceat over a 3-D array adds in another order)."""
+    point (n, K, 3) and of its normal's z (n, K), float32 as the normals (T, K, 3): each mean a
+    mean over axis 0 of its own frames (`kernels.rest_means` adds the rest points as numpy would,
+    without holding them; np.add.reduceat over a 3-D array adds in another order)."""
     first, last = (np.array(c) for c in zip(*spans))
     frames, offsets = span_frames(first, last)
-    rest = rest_grid(replay, g, frames, local, params.rest_min_cos, params.rest_reach)
+    rest = rest_means(replay.geom_pos[frames, g], replay.geom_rot[frames, g, :, 2], offsets,
+                      np.broadcast_to(local, (len(spans), *local.shape)), proxy_half(replay, g),
+                      float(replay.radius[g]), params.rest_min_cos, params.rest_reach)
     up = nrm[frames, :, 2]
-    pieces = list(zip(offsets[:-1], offsets[1:]))
-    return [rest[i:j].mean(axis=0) for i, j in pieces], [up[i:j].mean(axis=0) for i, j in pieces]
+    return rest, np.stack([up[i:j].mean(axis=0) for i, j in zip(offsets[:-1], offsets[1:])])
+
+
+def proxy_half(replay: Replay, g: int) -> float:
+    """Half the length of proxy g's capsule segment (0 for a sphere)."""
+    return 0.5 * float(np.linalg.norm(replay.seg_b[0, g] - replay.seg_a[0, g]))
 
 
 def stance_contacts(replay: Replay, g: int, index: np.ndarray, local: np.ndarray, nrm: np.ndarray,
@@ -374,8 +382,7 @@ def stance_contacts(replay: Replay, g: int, index: np.ndarray, local: np.ndarray
     each) on the samples `index` of proxy g, as one block of (position, normal, link, sample,
     first, last, rest) arrays, stance by stance, and which of the impact spans (column ks, frames
     firsts..lasts) they replace: those of a sole sample that overlap one of its stances."""
-    rests, nzs = stance_means(replay, g, group, local, nrm, params)
-    rest, nz = np.stack(rests), np.stack(nzs)                        # (n, K, 3), (n, K)
+    rest, nz = stance_means(replay, g, group, local, nrm, params)        # (n, K, 3), (n, K)
     sole = (rest[:, :, 2] <= levels[:, None] + params.sole_band) & (nz < 0.5)      # (n, K)
     a, b = (np.array(c, np.int64) for c in zip(*group))
     # the stances are sorted and disjoint: those overlapping a span form the range lo..hi
@@ -485,12 +492,20 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, samples: int, pose
     smooth_pose, vel_pose, acc_pose, raw_pose = poses
     local, local_n = replay.sample_local[index], replay.normal_local[index]
     smooth = _at(smooth_pose, local, True)
-    vel = _at(vel_pose, local, True)
-    acc = _at(acc_pose, local, True)
     nrm = _at(raw_pose, local_n, False)
     link = replay.sample_link[index[0]]
     carried, seat = clip.carried_link[link], clip.seat_link[link]
     decel = params.seat_decel if seat else params.decel
+    if not carried and len(local) >= 2:
+        # the impact test reads the samples' own velocity and acceleration: computed from the
+        # proxy's pose derivatives inside the kernel, never held
+        start_ok, v_t = posed_onset_terms(vel_pose, acc_pose, local, nrm, decel,
+                                          max(1, int(round(params.decel_window * fps))),
+                                          params.still_normal_speed, params.still_tangent_speed,
+                                          params.decel_alignment)
+        vel = acc = None
+    else:
+        vel, acc = _at(vel_pose, local, True), _at(acc_pose, local, True)
     if carried:
         carrier = clip.carrier_of.get(link, -1)
         relative = acc - clip.root_acc.astype(np.float32)
@@ -499,7 +514,8 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, samples: int, pose
         else:
             acc = (relative, relative_to_carrier(acc, smooth, *clip.carrier_pose[carrier]))
             decel = (params.carried_decel, params.carrier_decel)
-    start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
+    if vel is not None:
+        start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
     if carried:
         # relative to the root's translation, the impact test's first measure: a hand placed on
         # a box the body leans onto moves little relative to the torso that carries it
@@ -548,12 +564,10 @@ def span_means(replay: Replay, g: int, index: np.ndarray, local: np.ndarray, smo
     span (column ks of `index`, frames firsts..lasts) the mean smoothed position (T, K, 3 arrays
     `smooth`), the mean normal (of `nrm`) made unit, and the mean rest point."""
     frames, offsets = span_frames(firsts, lasts)
-    length = (lasts - firsts + 1)[:, None]
-    column = np.repeat(ks, lasts - firsts + 1)
-    # per-span means as segment sums in frame order, as mean(axis=0) adds them
-    mean = lambda x: np.add.reduceat(x, offsets[:-1], axis=0, dtype=np.float64) / length  # noqa: E731
-    rests = mean(rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach))
-    positions, normals = mean(smooth[frames, column]), mean(nrm[frames, column])
+    rests = rest_means(replay.geom_pos[frames, g], replay.geom_rot[frames, g, :, 2], offsets,
+                       local[ks][:, None], proxy_half(replay, g), float(replay.radius[g]),
+                       params.rest_min_cos, params.rest_reach, pairwise=True)[:, 0]
+    positions, normals = frame_means(smooth, ks, firsts, lasts), frame_means(nrm, ks, firsts, lasts)
     norms = np.array([max(np.sqrt(n @ n), 1e-9) for n in normals])
     return (positions, normals / norms[:, None], replay.sample_link[index[ks]], index[ks], firsts, lasts, rests)
 
