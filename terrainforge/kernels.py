@@ -35,16 +35,16 @@ def _fma32(typingctx, a, b, c):
 
 @njit(cache=True, nogil=True, inline="always")
 def _posed(pose, local, t, out):
-    # out (3, K): the points `local` (K, 3) under the pose row t ((T, 12) float32: position,
-    # row-major rotation) as `contact._at` computes them, one (3T, 4) @ (4, K) float32 product:
-    # the products of each row with (x, y, z, 1) fused into one running sum, term by term
-    K = local.shape[0]
+    # out (3, K): the points `local` ((3, K): x, y, z rows) under the pose row t ((T, 12) float32:
+    # position, row-major rotation) as `contact._at` computes them, one (3T, 4) @ (4, K) float32
+    # product: the products of each row with (x, y, z, 1) fused into one running sum, term by term
+    K = local.shape[1]
     for i in range(3):
         r0, r1, r2, o = pose[t, 3 + 3 * i], pose[t, 4 + 3 * i], pose[t, 5 + 3 * i], pose[t, i]
         for k in range(K):
-            acc = r0 * local[k, 0]
-            acc = _fma32(r1, local[k, 1], acc)
-            acc = _fma32(r2, local[k, 2], acc)
+            acc = r0 * local[0, k]
+            acc = _fma32(r1, local[1, k], acc)
+            acc = _fma32(r2, local[2, k], acc)
             out[i, k] = _fma32(o, np.float32(1.0), acc)
 
 
@@ -135,8 +135,49 @@ def posed_onset_terms(vel_pose: np.ndarray, acc_pose: np.ndarray, local: np.ndar
         raise ValueError("posed onsets need two samples or more (one is a matrix-vector product)")
     f32 = np.float32
     return _posed_onsets(np.ascontiguousarray(vel_pose, f32), np.ascontiguousarray(acc_pose, f32),
-                         np.ascontiguousarray(local, f32), component_major(nrm), f32(limit), int(width),
+                         np.ascontiguousarray(local.T, f32), component_major(nrm), f32(limit), int(width),
                          f32(still_normal), f32(still_tangent), f32(alignment), f32(0.0))
+
+
+@njit(cache=True, nogil=True)
+def _jitter_terms(raw_pose, local, smooth, vel, root_vel, nrm):
+    # per sample the mean over frames of its squared residual along the normal (float64) and per
+    # frame its normal velocity relative to the root's translation (float32), as the array
+    # program computes them: einsum's products added component by component from zero, the mean
+    # over frames added frame by frame (K >= 2), the raw positions as `contact._at` gives them
+    T, K = smooth.shape[0], smooth.shape[2]
+    mean_sq = np.zeros(K)
+    v_n = np.empty((T, K), np.float32)
+    raw = np.empty((3, K), np.float32)
+    for t in range(T):
+        _posed(raw_pose, local, t, raw)
+        for k in range(K):
+            r = 0.0
+            v = np.float32(0.0)
+            for i in range(3):
+                n = nrm[t, i, k]
+                r += np.float64(raw[i, k] - smooth[t, i, k]) * np.float64(n)
+                v += (vel[t, i, k] - root_vel[t, i]) * n
+            mean_sq[k] = r * r if t == 0 else mean_sq[k] + r * r
+            v_n[t, k] = v
+    for k in range(K):
+        mean_sq[k] = mean_sq[k] / T
+    return mean_sq, v_n
+
+
+def jitter_terms(raw_pose: np.ndarray, local: np.ndarray, smooth: np.ndarray, vel: np.ndarray,
+                 root_vel: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For `contact.beyond_jitter`, from the raw pose (T, 12) of the proxy carrying the samples
+    `local` (K, 3, K >= 2) and their smoothed positions, velocities and normals (T, K, 3, float32)
+    and the root's velocity (T, 1, 3): per sample the mean over frames of the squared residual
+    (raw - smooth) along the normal, (K,) float64, and the normal velocity relative to the root
+    (T, K) float32, bit for bit as its einsums and mean, without their (T, K, 3) temporaries."""
+    if len(local) < 2:
+        raise ValueError("jitter terms need two samples or more (numpy reduces one otherwise)")
+    f32 = np.float32
+    return _jitter_terms(np.ascontiguousarray(raw_pose, f32), np.ascontiguousarray(local.T, f32),
+                         component_major(smooth), component_major(vel),
+                         np.ascontiguousarray(root_vel.reshape(-1, 3), f32), component_major(nrm))
 
 
 def component_major(x: np.ndarray) -> np.ndarray:

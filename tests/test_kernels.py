@@ -243,3 +243,29 @@ def test_posed_onsets_match_the_onsets_of_the_samples_tracks_bit_for_bit(g1_mode
             assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
             started += int(want[0].sum())
     assert started > 0                  # the hop's landing starts contacts
+
+
+def test_jitter_terms_match_the_einsums_and_mean_bit_for_bit(g1_model):
+    from constructed import hop_onto
+    from terrainforge.kernels import jitter_terms
+    from terrainforge.stages.contact import kinematics, proxy_kinematics
+    from terrainforge.stages.replay import replay
+
+    rep = replay(hop_onto(0.3), g1_model)
+    params = ContactParams()
+    _, root_vel, _ = kinematics(rep.root_pos[:, None, :], rep.fps, params)
+    for g in np.unique(rep.sample_geom)[::3]:
+        smooth_pose, vel_pose, _, raw_pose = proxy_kinematics(rep, g, params)
+        index = np.flatnonzero(rep.sample_geom == g)
+        for K in sorted({2, 7, min(len(index), 32)}):
+            if K > len(index):
+                continue
+            local = rep.sample_local[index[:K]]
+            smooth, vel = _at(smooth_pose, local, True), _at(vel_pose, local, True)
+            nrm = _at(raw_pose, rep.normal_local[index[:K]], False)
+            raw = _at(raw_pose, local, True)
+            residual = np.einsum("tki,tki->tk", (raw - smooth).astype(np.float64), nrm)
+            v_n = np.einsum("tki,tki->tk", vel - root_vel.astype(np.float32), nrm)
+            mean_sq, got_v_n = jitter_terms(raw_pose, local, smooth, vel, root_vel, nrm)
+            assert np.array_equal(mean_sq, (residual ** 2).mean(axis=0))
+            assert got_v_n.dtype == v_n.dtype and np.array_equal(got_v_n, v_n)

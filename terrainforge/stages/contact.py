@@ -21,8 +21,8 @@ from scipy.signal import savgol_coeffs, savgol_filter
 
 from terrainforge import paramspec
 from terrainforge.geometry import point_segment_distance
-from terrainforge.kernels import (onset_terms, posed_onset_terms, relative_to_carrier, rest_means,
-                                  state_machine)
+from terrainforge.kernels import (jitter_terms, onset_terms, posed_onset_terms, relative_to_carrier,
+                                  rest_means, state_machine)
 from terrainforge.kernels import span_means as frame_means
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
 from terrainforge.motion import TARGET_FPS
@@ -183,17 +183,26 @@ def beyond_jitter(raw: np.ndarray, smooth: np.ndarray, rel_vel: np.ndarray, nrm:
     times sqrt(2) for a difference of two such velocities, times sqrt(2 ln N), the expected largest
     of the N = T x window x K differences the test reads over the clip (any one of the proxy's K
     samples starts a contact; `samples`: K when `raw` holds only some of them)."""
-    T = raw.shape[0]
+    residual = np.einsum("tki,tki->tk", (raw - smooth).astype(np.float64), nrm)
+    v_n = np.einsum("tki,tki->tk", rel_vel, nrm)
+    return jitter_test((residual ** 2).mean(axis=0), v_n, fps, params,
+                       raw.shape[1] if samples is None else samples)
+
+
+def jitter_test(mean_sq: np.ndarray, v_n: np.ndarray, fps: float, params: ContactParams,
+                samples: int) -> np.ndarray:
+    """`beyond_jitter` from the samples' mean squared residuals along their normals (K,) and their
+    normal velocities relative to the body (T, K) (`kernels.jitter_terms` computes both without
+    the (T, K, 3) temporaries); `samples`: the proxy's samples."""
+    T = v_n.shape[0]
     window = odd_window(params.smoothing_window, fps, params.polyorder, T)
     order = min(params.polyorder, window - 1)
     keep = savgol_coeffs(window, order)[window // 2]       # share of white noise the smoother keeps
     gain = float(np.linalg.norm(savgol_coeffs(window, order, deriv=1, delta=1.0 / fps)))
-    residual = np.einsum("tki,tki->tk", (raw - smooth).astype(np.float64), nrm)
-    sigma = np.sqrt((residual ** 2).mean(axis=0) / max(1.0 - keep, 1e-6))                  # (K,)
+    sigma = np.sqrt(mean_sq / max(1.0 - keep, 1e-6))                                        # (K,)
     width = max(1, int(round(params.decel_window * fps)))
-    K = raw.shape[1] if samples is None else samples       # the proxy's samples, not a chunk's
+    K = samples                                            # the proxy's samples, not a chunk's
     bound = np.sqrt(2.0) * sigma * gain * np.sqrt(2.0 * np.log(max(T * width * K, 2)))
-    v_n = np.einsum("tki,tki->tk", rel_vel, nrm)
     before = maximum_filter1d(v_n, size=width, axis=0, origin=(width - 1) // 2, mode="nearest")
     return (before - v_n) > bound[None, :]
 
@@ -519,8 +528,12 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, samples: int, pose
     if carried:
         # relative to the root's translation, the impact test's first measure: a hand placed on
         # a box the body leans onto moves little relative to the torso that carries it
-        start_ok &= beyond_jitter(_at(raw_pose, local, True), smooth, vel - clip.root_vel.astype(np.float32),
-                                  nrm, fps, params, samples)
+        if len(local) >= 2:
+            start_ok &= jitter_test(*jitter_terms(raw_pose, local, smooth, vel, clip.root_vel, nrm), fps,
+                                    params, samples)
+        else:
+            start_ok &= beyond_jitter(_at(raw_pose, local, True), smooth, vel - clip.root_vel.astype(np.float32),
+                                      nrm, fps, params, samples)
     del vel, acc
     start_ok &= ~inside_ankle(replay, g, local, replay.link_names[link], params)[None, :]
     first = _at(raw_pose[:1], local, True)[0]
