@@ -165,6 +165,27 @@ def _jitter_terms(raw_pose, local, smooth, vel, root_vel, nrm):
     return mean_sq, v_n
 
 
+@njit(cache=True, nogil=True)
+def _fell_beyond(v_n, bound, width):
+    T, K = v_n.shape
+    out = np.empty((T, K), np.bool_)
+    for t in range(T):
+        for k in range(K):
+            best = v_n[t, k]
+            for s in range(max(0, t - width + 1), t):
+                if v_n[s, k] > best:
+                    best = v_n[s, k]
+            out[t, k] = np.float64(best - v_n[t, k]) > bound[k]
+    return out
+
+
+def fell_beyond(v_n: np.ndarray, bound: np.ndarray, width: int) -> np.ndarray:
+    """(T, K) bool: the largest of v_n (T, K) over the trailing `width` frames (clamped at the
+    first: scipy's maximum_filter1d with origin (width - 1) // 2, mode "nearest") less v_n now
+    exceeds the sample's bound (K,) (float64)."""
+    return _fell_beyond(np.ascontiguousarray(v_n), np.ascontiguousarray(bound, np.float64), int(width))
+
+
 def jitter_terms(raw_pose: np.ndarray, local: np.ndarray, smooth: np.ndarray, vel: np.ndarray,
                  root_vel: np.ndarray, nrm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For `contact.beyond_jitter`, from the raw pose (T, 12) of the proxy carrying the samples

@@ -269,3 +269,15 @@ def test_jitter_terms_match_the_einsums_and_mean_bit_for_bit(g1_model):
             mean_sq, got_v_n = jitter_terms(raw_pose, local, smooth, vel, root_vel, nrm)
             assert np.array_equal(mean_sq, (residual ** 2).mean(axis=0))
             assert got_v_n.dtype == v_n.dtype and np.array_equal(got_v_n, v_n)
+
+
+def test_fell_beyond_matches_the_trailing_maximum_filter():
+    from terrainforge.kernels import fell_beyond
+    rng = np.random.default_rng(5)
+    for T, K, width in ((300, 7, 10), (50, 3, 7), (5, 2, 10), (400, 32, 1)):
+        v_n = rng.normal(size=(T, K)).astype(np.float32)
+        bound = rng.uniform(0.2, 2.0, K)
+        before = maximum_filter1d(v_n, size=width, axis=0, origin=(width - 1) // 2, mode="nearest")
+        want = (before - v_n) > bound[None, :]
+        assert want.any() or T < 10 or width == 1
+        assert np.array_equal(fell_beyond(v_n, bound, width), want)

@@ -16,12 +16,11 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from terrainforge import paramspec
 from terrainforge.geometry import point_segment_distance
-from terrainforge.kernels import (jitter_terms, onset_terms, posed_onset_terms, relative_to_carrier,
+from terrainforge.kernels import (fell_beyond, jitter_terms, onset_terms, posed_onset_terms, relative_to_carrier,
                                   rest_means, state_machine)
 from terrainforge.kernels import span_means as frame_means
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
@@ -203,8 +202,7 @@ def jitter_test(mean_sq: np.ndarray, v_n: np.ndarray, fps: float, params: Contac
     width = max(1, int(round(params.decel_window * fps)))
     K = samples                                            # the proxy's samples, not a chunk's
     bound = np.sqrt(2.0) * sigma * gain * np.sqrt(2.0 * np.log(max(T * width * K, 2)))
-    before = maximum_filter1d(v_n, size=width, axis=0, origin=(width - 1) // 2, mode="nearest")
-    return (before - v_n) > bound[None, :]
+    return fell_beyond(v_n, bound, width)
 
 
 def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
