@@ -262,20 +262,21 @@ def state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray, max
 
 @njit(cache=True, nogil=True)
 def _relative_to_carrier(acc, smooth, smooth_pose, acc_pose):
-    T, K = acc.shape[0], acc.shape[1]
-    out = np.empty((T, K, 3), acc.dtype)
+    # component-major (T, 3, K) in and out
+    T, K = acc.shape[0], acc.shape[2]
+    out = np.empty((T, 3, K), acc.dtype)
     local = np.empty(3)
     for t in range(T):
         o0, o1, o2 = smooth_pose[t, 0], smooth_pose[t, 1], smooth_pose[t, 2]
         for k in range(K):
-            d0, d1, d2 = smooth[t, k, 0] - o0, smooth[t, k, 1] - o1, smooth[t, k, 2] - o2
+            d0, d1, d2 = smooth[t, 0, k] - o0, smooth[t, 1, k] - o1, smooth[t, 2, k] - o2
             for i in range(3):          # R^T (p - o): rotation rows j = 0, 1, 2 of column i
                 local[i] = (smooth_pose[t, 3 + i] * d0 + smooth_pose[t, 6 + i] * d1) + smooth_pose[t, 9 + i] * d2
             for i in range(3):
                 row = 3 + 3 * i
                 rigid = acc_pose[t, i] + ((acc_pose[t, row] * local[0] + acc_pose[t, row + 1] * local[1])
                                           + acc_pose[t, row + 2] * local[2])
-                out[t, k, i] = acc[t, k, i] - np.float32(rigid)
+                out[t, i, k] = acc[t, i, k] - np.float32(rigid)
     return out
 
 
@@ -283,9 +284,11 @@ def relative_to_carrier(acc: np.ndarray, smooth: np.ndarray, smooth_pose: np.nda
                         acc_pose: np.ndarray) -> np.ndarray:
     """(T, K, 3) accelerations `acc` of points `smooth` (both (T, K, 3), float32) less the
     acceleration the points would have if rigidly attached, at each frame, to the body whose
-    smoothed pose and its second derivative are (T, 12) (position, row-major rotation)."""
-    return _relative_to_carrier(acc, smooth, np.ascontiguousarray(smooth_pose, np.float64),
-                                np.ascontiguousarray(acc_pose, np.float64))
+    smoothed pose and its second derivative are (T, 12) (position, row-major rotation); a view of
+    a component-major (T, 3, K) array, as `contact._at` returns."""
+    return _relative_to_carrier(component_major(acc), component_major(smooth),
+                                np.ascontiguousarray(smooth_pose, np.float64),
+                                np.ascontiguousarray(acc_pose, np.float64)).transpose(0, 2, 1)
 
 
 @njit(cache=True, nogil=True)
