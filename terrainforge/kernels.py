@@ -435,3 +435,21 @@ def span_means(x: np.ndarray, ks: np.ndarray, firsts: np.ndarray, lasts: np.ndar
     adds a span's rows (its first, then numpy's pairwise sum of the rest), without gathering them."""
     return _span_means(component_major(x), np.asarray(ks, np.int64), np.asarray(firsts, np.int64),
                        np.asarray(lasts, np.int64))
+
+
+@njit(cache=True, nogil=True)
+def _span_medians(x, firsts, lasts):
+    out = np.empty(len(firsts))
+    for p in range(len(firsts)):
+        part = np.sort(x[firsts[p]:lasts[p] + 1])
+        n = len(part)
+        # np.median: the middle value, or the mean of the two middle ones (their sum halved)
+        out[p] = part[n // 2] if n % 2 else (part[n // 2 - 1] + part[n // 2]) / 2.0
+    return out
+
+
+def span_medians(x: np.ndarray, firsts: np.ndarray, lasts: np.ndarray) -> np.ndarray:
+    """(P,) np.median of the float64 values x (T,) over each span firsts..lasts (inclusive; no
+    NaN among them), without a Python call per span."""
+    return _span_medians(np.ascontiguousarray(x, np.float64), np.asarray(firsts, np.int64),
+                         np.asarray(lasts, np.int64))

@@ -281,3 +281,15 @@ def test_fell_beyond_matches_the_trailing_maximum_filter():
         want = (before - v_n) > bound[None, :]
         assert want.any() or T < 10 or width == 1
         assert np.array_equal(fell_beyond(v_n, bound, width), want)
+
+
+def test_span_medians_match_numpys_median():
+    from terrainforge.kernels import span_medians
+    rng = np.random.default_rng(6)
+    x = rng.normal(size=500)
+    x[100:140] = 0.25                               # ties
+    firsts = rng.integers(0, 450, 40)
+    lasts = firsts + rng.integers(0, 50, 40)
+    want = np.array([np.median(x[a:b + 1]) for a, b in zip(firsts, lasts)])
+    assert np.array_equal(span_medians(x, firsts, lasts), want)
+    assert span_medians(x, np.zeros(0, int), np.zeros(0, int)).shape == (0,)

@@ -21,7 +21,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from terrainforge import paramspec
 from terrainforge.geometry import point_segment_distance
 from terrainforge.kernels import (fell_beyond, jitter_terms, onset_terms, posed_onset_terms, relative_to_carrier,
-                                  rest_means, state_machine)
+                                  rest_means, span_medians, state_machine)
 from terrainforge.kernels import span_means as frame_means
 from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
 from terrainforge.motion import TARGET_FPS
@@ -332,15 +332,17 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
         rel = centres[f] - (centres[others[0]] if others else 0.0)
         sole = sole_height(replay, foot_geoms(replay, f))
         accepted, prev_end, prev_ok, prev_level = [], None, False, np.nan
-        for a, b in zip(*(x.tolist() for x in run_state_machine(smooth, still[:, None], speed, machine)[1:])):
-            level = float(np.median(sole[a:b + 1]))
+        firsts, lasts = run_state_machine(smooth, still[:, None], speed, machine)[1:]
+        levels = span_medians(sole, firsts, lasts).tolist()
+        pelvis = span_medians(replay.root_pos[:, 2] - sole, firsts, lasts).tolist()
+        for a, b, level, height in zip(firsts.tolist(), lasts.tolist(), levels, pelvis):
             if prev_end is None:
                 ok = True                       # the foot's first stance
             elif prev_ok and a <= prev_end + 1 and abs(level - prev_level) <= params.sole_band:
                 ok = True                       # the same stance at the same level, cut by skating
             else:
                 ok = bool(np.linalg.norm(rel[a] - rel[prev_end]) >= params.min_step)
-            carried = float(np.median(replay.root_pos[a:b + 1, 2] - sole[a:b + 1])) >= params.stance_pelvis
+            carried = height >= params.stance_pelvis
             if ok and carried and b - a + 1 >= shortest:
                 accepted.append((a, b))
             prev_end, prev_ok, prev_level = b, ok, level
@@ -477,7 +479,8 @@ class ClipEvidence:
 
 def stance_levels(sole: np.ndarray, spans) -> np.ndarray:
     """(n,) median of the sole height (T,) over each stance (first, last frame)."""
-    return np.array([float(np.median(sole[a:b + 1])) for a, b in spans], float)
+    first, last = (np.array(c, np.int64) for c in zip(*spans)) if len(spans) else (np.zeros(0, np.int64),) * 2
+    return span_medians(sole, first, last)
 
 
 def proxy_kinematics(replay: Replay, g: int, params: ContactParams) -> tuple[np.ndarray, ...]:
@@ -588,9 +591,10 @@ def plausible_supports(contacts: Contacts, params: ContactParams = ContactParams
     surface is a leg pausing mid-stride, not a support; a hand or forearm held up against a
     surface facing down (a ceiling) is an arm that stopped at the top of its swing (a strike, a
     pose, arms raised while lying), nothing in motion data holds a hand from above."""
-    names = np.array(contacts.link_names)[contacts.link] if len(contacts) else np.zeros(0, str)
-    legs = np.array([any(n.endswith(k) for k in params.upward_links) for n in names], bool)
-    arms = np.array([any(n.endswith(k) for k in params.overhead_links) for n in names], bool)
+    # per link name, then per contact
+    legs = np.array([any(n.endswith(k) for k in params.upward_links) for n in contacts.link_names], bool)
+    arms = np.array([any(n.endswith(k) for k in params.overhead_links) for n in contacts.link_names], bool)
+    legs, arms = legs[contacts.link], arms[contacts.link]
     support_z = -contacts.normal[:, 2]
     upward = support_z > params.upward_cos
     overhead = support_z < -params.overhead_cos

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from terrainforge.kernels import span_medians
 from terrainforge.links import FEET, in_group
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay, foot_geoms, sole_height
@@ -49,15 +50,17 @@ def stance_levels(contacts: Contacts, replay: Replay, params: FloorParams = Floo
     """((S,) sole level, (S,) contacts) of each span over which a foot made upward contacts: the
     median height of that foot's lowest point over the span's frames, and how many of the foot's
     upward contacts share the span (a stance gives all its sole samples one span)."""
-    names = np.array(contacts.link_names)[contacts.link] if len(contacts) else np.zeros(0, str)
-    feet = np.array([in_group(n, FEET) for n in names], bool)
+    feet = np.array([in_group(n, FEET) for n in contacts.link_names], bool)[contacts.link]
     keep = feet & (support_normals(contacts)[:, 2] > params.up_cos)
     if not keep.any():
         return np.zeros(0), np.zeros(0, int)
     spans, counts = np.unique(np.stack([contacts.link[keep], contacts.first_frame[keep],
                                         contacts.last_frame[keep]], axis=1), axis=0, return_counts=True)
     soles = {k: sole_height(replay, foot_geoms(replay, contacts.link_names[k])) for k in np.unique(spans[:, 0])}
-    levels = np.array([np.median(soles[k][a:b + 1]) for k, a, b in spans])
+    levels = np.empty(len(spans))
+    for k in soles:
+        on = spans[:, 0] == k
+        levels[on] = span_medians(soles[k], spans[on, 1], spans[on, 2])
     return levels, counts
 
 
