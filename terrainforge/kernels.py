@@ -8,7 +8,14 @@ float32 arithmetic operation for operation (products and sums in the same order,
 multiply-add, thresholds rounded to the arrays' dtype as numpy rounds a Python float compared with
 a float32 array), so their results are bit-identical to it; `tests/test_kernels.py` checks that
 against the array program on constructed trajectories. They are compiled once and cached beside
-this module; a fresh process loads them on first use (about 0.36 CPU-s).
+this module; a fresh process loads them on first use (about 0.4 CPU-s).
+
+Where a kernel replaces a numpy reduction it adds in numpy's order (a mean over a leading axis
+frame after frame; np.add.reduceat a span's first row plus numpy's pairwise sum of the rest;
+einsum from zero, term by term), and where it computes what a float32 matrix product gave
+(`contact._at`) it fuses each row's products into one running sum as OpenBLAS's sgemm kernels do
+(`llvm.fma`); the tests compare with numpy and BLAS on this machine, so a library that sums
+another way fails them instead of changing results silently.
 """
 
 from __future__ import annotations

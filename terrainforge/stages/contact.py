@@ -259,37 +259,23 @@ def rest_points(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray,
     sphere sample its sphere's lowest point, below a cylinder sample the cylinder's lower surface
     under the axis point (r / cos(tilt) below it; tilts beyond acos(min_cos) count as that), as for
     a long shin that rests on a platform near one end and slopes down past its edge. Pairs, not a
-    frame range: one call serves all of a proxy's contact spans (their frames concatenated)."""
-    return _rest(replay, g, frames, local, min_cos, reach, grid=False)
-
-
-def rest_grid(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray,
-              min_cos: float, reach: float) -> np.ndarray:
-    """(N, K, 3) rest points (as `rest_points`) of every sample `local` (K, 3) at every frame
-    `frames` (N,): the frame terms once per frame, the same values as the pairs one by one."""
-    return _rest(replay, g, frames, local, min_cos, reach, grid=True)
-
-
-def _rest(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray, min_cos: float, reach: float,
-          grid: bool) -> np.ndarray:
-    # elementwise in every (frame, sample) pair: the grid broadcasts the per-frame terms (N, 1, .)
-    # against the per-sample ones (1, K, .), the same operations in the same order as the pairs
+    frame range: one call serves all of a proxy's contact spans (their frames concatenated). The
+    stage reads these points through `kernels.rest_means` (their means over spans, bit for bit,
+    without holding them); this is the array program it is tested against."""
     half = 0.5 * float(np.linalg.norm(replay.seg_b[0, g] - replay.seg_a[0, g]))
     radius = float(replay.radius[g])
     s = np.clip(local[:, 2], -half, half)
     cap = np.abs(local[:, 2]) > half + 1e-9
     pos = replay.geom_pos[frames, g]                     # (N, 3)
     axis = replay.geom_rot[frames, g, :, 2]              # (N, 3)
-    tilt = radius / np.maximum(np.sqrt(np.maximum(1.0 - axis[:, 2] ** 2, 0.0)), min_cos)
+    centre = pos + axis * s[:, None]
+    drop = np.where(cap, radius, radius / np.maximum(np.sqrt(np.maximum(1.0 - axis[:, 2] ** 2, 0.0)), min_cos))
+    centre[:, 2] -= drop
     low_end = pos - np.sign(axis[:, 2:3] + 1e-12) * half * axis        # (N, 3)
     low_end[:, 2] -= radius
-    if grid:
-        pos, axis, tilt, low_end = pos[:, None], axis[:, None], tilt[:, None], low_end[:, None]
-    centre = pos + axis * s[:, None]
-    centre[..., 2] -= np.where(cap, radius, tilt)
-    plan = centre[..., :2] - low_end[..., :2]
-    near = (np.sqrt((plan * plan).sum(axis=-1)) <= reach) & (low_end[..., 2] < centre[..., 2])
-    return np.where(near[..., None], low_end, centre)
+    plan = centre[:, :2] - low_end[:, :2]
+    near = (np.sqrt((plan * plan).sum(axis=-1)) <= reach) & (low_end[:, 2] < centre[:, 2])
+    return np.where(near[:, None], low_end, centre)
 
 
 def span_frames(first: np.ndarray, last: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
