@@ -1,0 +1,91 @@
+"""Known answers for the seat-level rule of the fit and the torso posture rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from constructed import STAND_HEIGHT, rigid_motion
+from terrainforge.stages.evidence import Contacts
+from terrainforge.stages.fit import FitParams, fit_boxes, support_level
+from terrainforge.stages.posture import PostureParams, torso_upright, upright_torso_contacts
+from terrainforge.stages.replay import replay
+
+LINKS = ("pelvis", "left_hip", "right_hip", "left_thigh", "right_thigh", "left_foot", "torso")
+
+
+def contacts(points: list[tuple[str, tuple[float, float, float]]], normal=(0.0, 0.0, -1.0)) -> Contacts:
+    p = np.array([xyz for _, xyz in points], float)
+    n = len(p)
+    return Contacts(p, np.tile(normal, (n, 1)), np.array([LINKS.index(l) for l, _ in points]),
+                    np.arange(n), np.full(n, 100), np.full(n, 300), LINKS, p.copy())
+
+
+def seated_on(top: float = 0.45, edge: float = 0.2) -> list:
+    """Pelvis and hips on a top at `top` over x in [-0.1, 0.1]; the thighs rest on it up to its
+    front edge at x = `edge` and then slope down 0.3 m per metre towards the knees."""
+    pts = [(link, (x, y, top)) for link in ("pelvis", "left_hip", "right_hip")
+           for x in np.linspace(-0.1, 0.1, 5) for y in (-0.08, 0.0, 0.08)]
+    for side, y in (("left_thigh", 0.1), ("right_thigh", -0.1)):
+        for x in np.linspace(0.0, 0.4, 17):
+            pts.append((side, (x, y, top - 0.3 * max(0.0, x - edge))))
+    return pts
+
+
+def test_a_seats_top_is_the_pelvis_level_not_the_thighs_sloping_past_its_edge():
+    c = contacts(seated_on(top=0.45, edge=0.2))
+    members = np.arange(len(c))
+    assert support_level(c, members, c.rest[:, 2], FitParams()) == pytest.approx(0.45, abs=1e-6)
+    boxes = fit_boxes(c, np.zeros(len(c), int), 0.0)
+    assert boxes and all(b.center[2] + b.half_size[2] == pytest.approx(0.45, abs=1e-6) for b in boxes)
+    # the plan extent ends at the last thigh contact still on the top (x = 0.2), plus the padding;
+    # the thighs 0.2 m further on, 6 cm lower, do not stretch it
+    front = max(b.center[0] + np.abs(b.rotation[0, :2]) @ b.half_size[:2] for b in boxes)
+    assert front == pytest.approx(0.2 + FitParams().padding, abs=0.03)
+    # today's rule without the pelvis level: the sloping thighs give a lower top that reaches further
+    lowest = FitParams(pelvis_min=10 ** 6)
+    low = fit_boxes(c, np.zeros(len(c), int), 0.0, lowest)
+    assert min(b.center[2] + b.half_size[2] for b in low) < 0.44
+
+
+def test_without_a_pelvis_the_top_is_still_the_lowest_level():
+    # feet on a tread: the heels rest at 0.30, a few toe samples are carried 4 cm above
+    pts = [("left_foot", (x, y, 0.30)) for x in np.linspace(0, 0.2, 6) for y in (0.0, 0.05)]
+    pts += [("left_foot", (0.22, y, 0.34)) for y in (0.0, 0.05)]
+    c = contacts(pts)
+    assert support_level(c, np.arange(len(c)), c.rest[:, 2], FitParams()) == pytest.approx(0.30, abs=1e-6)
+    # and with too few pelvis contacts their level is not trusted alone
+    c2 = contacts(pts + [("pelvis", (0.1, 0.0, 0.5))] * 2)
+    assert support_level(c2, np.arange(len(c2)), c2.rest[:, 2], FitParams()) == pytest.approx(0.30, abs=1e-6)
+
+
+def torso_contact(rep, first: int, last: int, normal=(0.0, 0.0, -1.0)) -> Contacts:
+    li = rep.link_names.index("torso")
+    sample = int(np.flatnonzero(rep.sample_link == li)[0])
+    p = np.array([[0.0, 0.0, 1.0]])
+    return Contacts(p, np.array([normal], float), np.array([li]), np.array([sample]),
+                    np.array([first]), np.array([last]), rep.link_names, p.copy())
+
+
+def pitched_body(pitch: float, frames: int = 100):
+    """The zero-pose robot pitched forward about its root by `pitch` rad (0: standing)."""
+    motion = rigid_motion(np.column_stack([np.zeros(frames), np.zeros(frames), np.full(frames, STAND_HEIGHT)]))
+    motion.qpos[:, 3] = np.cos(pitch / 2)
+    motion.qpos[:, 5] = np.sin(pitch / 2)
+    return motion
+
+
+@pytest.mark.parametrize("pitch_deg, upright", [(0, True), (52, True), (75, False), (90, False)])
+def test_a_torso_lies_on_a_top_only_when_its_axis_is_within_30_degrees_of_level(g1_model, pitch_deg, upright):
+    rep = replay(pitched_body(np.radians(pitch_deg)), g1_model)
+    assert torso_upright(rep).all() == upright
+    assert upright_torso_contacts(torso_contact(rep, 10, 60), rep)[0] == upright
+
+
+def test_a_torso_leaning_on_a_backrest_is_kept_while_upright(g1_model):
+    rep = replay(pitched_body(0.0), g1_model)
+    # the support faces forward (a backrest): the posture rule does not read it
+    assert not upright_torso_contacts(torso_contact(rep, 10, 60, normal=(-1.0, 0.0, 0.0)), rep)[0]
+    # a torso upright for less than upright_share of its span is kept
+    half = PostureParams(upright_share=1.0)
+    assert upright_torso_contacts(torso_contact(rep, 10, 60), rep, half)[0]
