@@ -5,8 +5,9 @@ Stages take these as parameter defaults and test a link name with `name.endswith
 from __future__ import annotations
 
 FEET = ("foot",)
-SEAT_LINKS = ("pelvis", "hip", "thigh")        # what a body sits on
 PELVIS = ("pelvis", "hip")                     # sits on a seat's top, never reaches past its edge
+THIGHS = ("thigh",)                            # slope down past a seat's front edge
+SEAT_LINKS = PELVIS + THIGHS                   # what a body sits on
 HANDS = ("hand", "forearm")                     # what reaches for tables, walls and carried things
 TORSO = ("torso",)                              # lies on a bench, leans on a backrest
 LEGS_AND_BODY = ("foot", "shin") + SEAT_LINKS   # rest on supports from above only

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.geometry import min_area_rectangle
-from terrainforge.links import FEET, PELVIS, SEAT_LINKS, in_group
+from terrainforge.links import FEET, PELVIS, SEAT_LINKS, THIGHS, in_group
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts
 
@@ -55,10 +55,10 @@ class FitParams:
     seat_links: tuple = param(SEAT_LINKS, "links that sit; a horizontal support touched only by them "
                               "must be touched by both sides' hips or thighs (else a raised leg "
                               "pausing, or a post under the pelvis)")
-    pelvis_links: tuple = param(PELVIS, "links whose contacts alone give a seat's top where they touch a "
-                                "support: a seated pelvis rests on the top, while the thighs slope "
-                                "down past its front edge towards knees lower than the hips")
-    pelvis_min: int = param(3, "least contacts of those links for their level to be the top", ge=1)
+    pelvis_links: tuple = param(PELVIS, "links that sit on a seat's top: where they touched a support, ...")
+    thigh_links: tuple = param(THIGHS, "... the contacts of these do not set its top (a seated thigh "
+                               "slopes down past the seat's front edge towards a knee lower than the hip)")
+    pelvis_min: int = param(3, "least contacts of the pelvis links for that", ge=1)
     min_points: int = param(6, "smallest part a split may leave", ge=1)
     merge_gap: float = param(0.02, "grown boxes at one height whose footprints come this close may "
                              "merge", unit="m", ge=0)
@@ -164,13 +164,13 @@ def travel_angle(contacts: Contacts, members: np.ndarray, travel: Travel | None,
 
 
 def support_level(contacts: Contacts, members: np.ndarray, z: np.ndarray, params: FitParams) -> float:
-    """The top of a horizontal cluster from its contacts' rest heights `z` (M,): the lowest level,
-    or the pelvis's level where a seated pelvis touched it (thigh contacts lower than the pelvis
-    lie past the seat's front edge)."""
-    pelvis = np.array([in_group(contacts.link_names[k], params.pelvis_links) for k in contacts.link[members]],
-                      bool)
+    """The top of a horizontal cluster from its contacts' rest heights `z` (M,): their lowest level,
+    leaving out the thighs where a seated pelvis touched it."""
+    names = [contacts.link_names[k] for k in contacts.link[members]]
+    pelvis = np.array([in_group(n, params.pelvis_links) for n in names], bool)
     if pelvis.sum() >= params.pelvis_min:
-        return lowest_level(z[pelvis], params.level_band, params.level_percentile)
+        keep = ~np.array([in_group(n, params.thigh_links) for n in names], bool)
+        return lowest_level(z[keep], params.level_band, params.level_percentile)
     return lowest_level(z, params.level_band, params.level_percentile)
 
 
