@@ -27,7 +27,6 @@ from terrainforge.stages.floor import FloorParams
 from terrainforge.stages.hands import HandsParams
 from terrainforge.stages.objects import ObjectParams
 from terrainforge.stages.penetration import PenetrationParams
-from terrainforge.stages.posture import PostureParams
 from terrainforge.stages.replay import ReplayParams
 from terrainforge.stages.seated import SeatedParams
 from terrainforge.stages.settle import SettleParams
@@ -61,7 +60,6 @@ class PipelineParams:
     floor: FloorParams = field(default_factory=FloorParams)
     seated: SeatedParams = field(default_factory=SeatedParams)
     hands: HandsParams = field(default_factory=HandsParams)
-    posture: PostureParams = field(default_factory=PostureParams)
     penetration: PenetrationParams = field(default_factory=PenetrationParams)
     cluster: ClusterParams = field(default_factory=ClusterParams)
     fit: FitParams = field(default_factory=FitParams)

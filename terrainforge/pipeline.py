@@ -25,7 +25,6 @@ from terrainforge.stages.floor import estimate_floor, split_floor
 from terrainforge.stages.hands import bears_weight, drop_hanging, hands_at_tops, volume_without
 from terrainforge.stages.objects import drop_object_contacts
 from terrainforge.stages.penetration import filter_penetrating
-from terrainforge.stages.posture import drop_upright_torso
 from terrainforge.stages.replay import replay
 from terrainforge.stages.seated import seated_supports
 from terrainforge.stages.settle import settle_boxes
@@ -86,7 +85,6 @@ def annotate_replay(rep: Replay, params: PipelineParams = PipelineParams(),
     _, candidates = split_floor(contacts, floor_z, params.floor)
     candidates, _ = seated_supports(candidates, rep, floor_z, params.floor.band, params.seated)
     candidates = drop_hanging(candidates, rep, params.hands)
-    candidates = drop_upright_torso(candidates, rep, params.posture)
     candidates = plausible_supports(candidates, params.contact)
     supports = filter_penetrating(candidates, rep, floor_z, params.penetration)
     labels = cluster_contacts(supports, params.cluster)

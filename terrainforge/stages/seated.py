@@ -25,8 +25,9 @@ where other pieces' points are; outside the run those points must be free).
 Two kinds of contact carry no weight and are dropped from the candidates:
 - feet held still while the body is seated (`seated_share` of their span): the weight is on the
   seat; the feet hang or rest lightly (they would otherwise give boxes under dangling feet);
-- the torso while it stands upright (axis within acos(`upright_cos`) of vertical) with the body's
-  centre over the feet's hull: a balanced upright trunk leans on nothing.
+- the torso while the body's centre lies over the feet's hull, whatever the torso's tilt: a body
+  balanced on its feet carries its torso, upright or bent over to press on a low box or to grasp
+  something on the floor (its torso then pauses over nothing).
 """
 
 from __future__ import annotations
@@ -85,8 +86,6 @@ class SeatedParams:
                              "vertical: a reclined seat back tilts the trunk 30-45 degrees; a lying "
                              "body rests along its back, whose own contacts the contact stage makes)",
                              gt=0, le=1)
-    upright_cos: float = param(0.9, "least z of the torso's axis for it to stand upright (25 "
-                               "degrees)", gt=0, le=1)
     feet: tuple = param(FEET, "links whose proxies make the support hull and whose contacts a "
                         "seated body does not load")
     seat_links: tuple = param(SEAT_LINKS, "links a body sits on")
@@ -252,7 +251,7 @@ def span_share(contacts: Contacts, mask: np.ndarray) -> np.ndarray:
 
 def weightless(contacts: Contacts, replay: Replay, spans: list[tuple[int, int]],
                params: SeatedParams = SeatedParams()) -> np.ndarray:
-    """(P,) contacts that bear no weight: feet held still while seated, an upright balanced torso."""
+    """(P,) contacts that bear no weight: feet held still while seated, a torso over balanced feet."""
     if len(contacts) == 0:
         return np.zeros(0, bool)
     T = replay.num_frames
@@ -261,8 +260,7 @@ def weightless(contacts: Contacts, replay: Replay, spans: list[tuple[int, int]],
     torso = np.array([in_group(n, params.torso) for n in names], bool)
     out = feet & (span_share(contacts, in_runs(spans, T)) >= params.seated_share)
     if torso.any():
-        balanced = trunk_up(replay, params.upright_cos, params) & \
-            (feet_hull_excess(replay, params) <= params.hull_margin)
+        balanced = feet_hull_excess(replay, params) <= params.hull_margin
         out |= torso & (span_share(contacts, balanced) > 0.5)
     return out
 

@@ -1,4 +1,4 @@
-"""Known answers for the seat-level rule of the fit and the torso posture rule."""
+"""Known answers for the seat-level rule of the fit and the balanced-torso rule of the seated stage."""
 
 from __future__ import annotations
 
@@ -8,7 +8,6 @@ import pytest
 from constructed import STAND_HEIGHT, rigid_motion
 from terrainforge.stages.evidence import Contacts
 from terrainforge.stages.fit import FitParams, fit_boxes, support_level
-from terrainforge.stages.posture import PostureParams, torso_upright, upright_torso_contacts
 from terrainforge.stages.replay import replay
 
 LINKS = ("pelvis", "left_hip", "right_hip", "left_thigh", "right_thigh", "left_foot", "torso")
@@ -75,17 +74,21 @@ def pitched_body(pitch: float, frames: int = 100):
     return motion
 
 
-@pytest.mark.parametrize("pitch_deg, upright", [(0, True), (52, True), (75, False), (90, False)])
-def test_a_torso_lies_on_a_top_only_when_its_axis_is_within_30_degrees_of_level(g1_model, pitch_deg, upright):
-    rep = replay(pitched_body(np.radians(pitch_deg)), g1_model)
-    assert torso_upright(rep).all() == upright
-    assert upright_torso_contacts(torso_contact(rep, 10, 60), rep)[0] == upright
+def bent_over(bend: float = 0.9, frames: int = 100):
+    """The G1 bent forward at the hips by `bend` rad (legs vertical, soles near the floor): its
+    centre stays over its feet."""
+    from constructed import HIP_PITCH
+    motion = pitched_body(bend, frames)
+    motion.qpos[:, list(HIP_PITCH)] = -bend
+    return motion
 
 
-def test_a_torso_leaning_on_a_backrest_is_kept_while_upright(g1_model):
-    rep = replay(pitched_body(0.0), g1_model)
-    # the support faces forward (a backrest): the posture rule does not read it
-    assert not upright_torso_contacts(torso_contact(rep, 10, 60, normal=(-1.0, 0.0, 0.0)), rep)[0]
-    # a torso upright for less than upright_share of its span is kept
-    half = PostureParams(upright_share=1.0)
-    assert upright_torso_contacts(torso_contact(rep, 10, 60), rep, half)[0]
+def test_a_torso_bent_over_balanced_feet_bears_no_weight(g1_model):
+    from terrainforge.stages.seated import SeatedParams, feet_hull_excess, trunk_up, weightless
+    rep = replay(bent_over(0.9), g1_model)                   # 52 degrees forward
+    assert (feet_hull_excess(rep, SeatedParams()) <= SeatedParams().hull_margin).all()
+    assert not trunk_up(rep, 0.9, SeatedParams()).any()      # the old rule's "upright" test fails
+    assert weightless(torso_contact(rep, 10, 60), rep, [])[0]
+    # pitched rigidly (legs and all), the centre leaves the feet: the torso may lean on something
+    tipped = replay(pitched_body(0.9), g1_model)
+    assert not weightless(torso_contact(tipped, 10, 60), tipped, [])[0]
