@@ -10,7 +10,7 @@ from terrainforge.stages.evidence import Contacts
 from terrainforge.stages.fit import FitParams, fit_boxes, support_level
 from terrainforge.stages.replay import replay
 
-LINKS = ("pelvis", "left_hip", "right_hip", "left_thigh", "right_thigh", "left_foot", "torso")
+LINKS = ("pelvis", "left_hip", "right_hip", "left_thigh", "right_thigh", "left_foot", "torso", "right_foot")
 
 
 def contacts(points: list[tuple[str, tuple[float, float, float]]], normal=(0.0, 0.0, -1.0)) -> Contacts:
@@ -92,3 +92,20 @@ def test_a_torso_bent_over_balanced_feet_bears_no_weight(g1_model):
     # pitched rigidly (legs and all), the centre leaves the feet: the torso may lean on something
     tipped = replay(pitched_body(0.9), g1_model)
     assert not weightless(torso_contact(tipped, 10, 60), tipped, [])[0]
+
+
+@pytest.mark.parametrize("wide", [0.26, 0.2, 0.12])
+def test_a_tread_both_feet_stood_on_has_its_axis_0_along_the_travel(wide):
+    """Two feet side by side on a tread, the patch `wide` across the travel (x) and 0.16 along it:
+    whichever way its minimum-area rectangle comes out, the box's axis 0 runs along the travel,
+    which the step edges of the expand stage bound."""
+    from terrainforge.stages.fit import Travel
+    pts = [(foot, (x, y, 0.3)) for foot, y0 in (("left_foot", wide / 2), ("right_foot", -wide / 2))
+           for x in np.linspace(0.0, 0.16, 5) for y in (y0 - 0.02, y0 + 0.02)]
+    c = contacts(pts)
+    c = Contacts(c.position, c.normal, c.link, c.sample, np.full(len(c), 100), np.full(len(c), 130),
+                 c.link_names, c.rest_position)
+    travel = Travel(np.column_stack([np.linspace(-1, 2, 300), np.zeros(300)]), 50.0)
+    (box,) = fit_boxes(c, np.zeros(len(c), int), 0.0, FitParams(), travel)
+    assert box.crossed
+    assert abs(box.rotation[0, 0]) == pytest.approx(1.0, abs=1e-6)

@@ -191,6 +191,8 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
         # patch has that foot's yaw
         one_foot = len(np.unique(contacts.link[members])) == 1
         angle = heading if heading is not None and one_foot else plan_angle(points[touching, :2])
+        if heading is not None and abs(np.cos(angle - heading)) < abs(np.sin(angle - heading)):
+            angle += np.pi / 2     # a tread's axis 0 runs along the travel (expand's step edges)
         angle = (angle + np.pi / 2) % np.pi - np.pi / 2   # a box's yaw is defined modulo pi
         c, s = np.cos(angle), np.sin(angle)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
