@@ -66,3 +66,14 @@ def test_real_stairs_clip_is_scored_and_its_floor_is_not_above_a_tread(g1_model)
     assert row["supports"] == 7 and row["floor_ok"]
     assert row["found5"] >= 5
     assert np.isfinite(row["top_over_mesh_abs"]) and 0.0 <= row["free_space_share"] <= 1.0
+
+
+def test_a_real_folder_given_twice_or_inside_another_is_scored_once(tmp_path):
+    import json
+    from terrainforge.bench.real import real_sets
+    for name in ("a", "b"):
+        (tmp_path / "sets" / name).mkdir(parents=True)
+        (tmp_path / "sets" / name / "supports.json").write_text(json.dumps({}))
+    (tmp_path / "link").symlink_to(tmp_path / "sets" / "a")
+    sets = real_sets([tmp_path / "sets", tmp_path / "sets" / "a", tmp_path / "link", tmp_path / "sets"])
+    assert [p.name for p in sets] == ["a", "b"]

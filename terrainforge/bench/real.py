@@ -52,14 +52,17 @@ class RealClip:
 
 
 def real_sets(folders) -> list[Path]:
-    """Folders holding a `supports.json`: each given folder itself, or its sub-folders."""
-    out = []
+    """Folders holding a `supports.json`: each given folder itself, or its sub-folders; each set once
+    however it was reached (a `--real` folder inside the shared one, a symlink to it)."""
+    out, seen = [], set()
     for folder in folders:
         folder = Path(folder)
-        if (folder / "supports.json").is_file():
-            out.append(folder)
-        elif folder.is_dir():
-            out += sorted(p.parent for p in folder.glob("*/supports.json"))
+        found = [folder] if (folder / "supports.json").is_file() else \
+            sorted(p.parent for p in folder.glob("*/supports.json")) if folder.is_dir() else []
+        for f in found:
+            if f.resolve() not in seen:
+                seen.add(f.resolve())
+                out.append(f)
     return out
 
 
