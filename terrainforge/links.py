@@ -14,6 +14,21 @@ LEGS_AND_BODY = ("foot", "shin") + SEAT_LINKS   # rest on supports from above on
 SUPPORT_LINKS = ("foot", "shin") + SEAT_LINKS + TORSO   # bear the body's weight
 
 
+# the contact links (`replay.CONTACT_LINKS` maps the G1's bodies onto these) and what a group may
+# name: a whole link name or the part after its side prefix
+CONTACT_LINK_NAMES = ("pelvis", "torso") + tuple(side + part for part in ("hip", "thigh", "shin", "foot",
+                                                                         "forearm", "hand")
+                                                 for side in ("left_", "right_"))
+GROUP_ITEMS = CONTACT_LINK_NAMES + ("hip", "thigh", "shin", "foot", "forearm", "hand")
+
+
+def links_param(default: tuple[str, ...], doc: str):
+    """A stage parameter naming link groups: each item a contact link name or a part after its side
+    prefix (a typo in a config is refused on loading, not silently matched by no link)."""
+    from terrainforge.paramspec import param
+    return param(default, doc, choices=GROUP_ITEMS)
+
+
 def in_group(name: str, group: tuple[str, ...]) -> bool:
     """Whether a link name (e.g. "left_hip") belongs to a group of suffixes."""
     return name.endswith(tuple(group))

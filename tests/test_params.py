@@ -90,3 +90,16 @@ def test_a_bad_config_fails_on_the_command_line_with_one_line(tmp_path, table, n
     assert "Traceback" not in result.output
     message = [line for line in result.output.splitlines() if line.strip()]
     assert len(message) == 1 and name in message[0] and "bad.toml" in message[0], result.output
+
+
+def test_a_link_group_naming_no_contact_link_is_refused():
+    with pytest.raises(ParamsError, match=r"hands.hand_links must be one of .*got 'hnad'"):
+        PipelineParams.from_dict({"hands": {"hand_links": ["hnad", "forearm"]}})
+    ok = PipelineParams.from_dict({"hands": {"hand_links": ["left_hand", "forearm"]}})
+    assert ok.hands.hand_links == ("left_hand", "forearm")
+
+
+def test_the_link_names_groups_may_hold_are_the_replayed_contact_links():
+    from terrainforge.links import CONTACT_LINK_NAMES
+    from terrainforge.stages.replay import CONTACT_LINKS
+    assert set(CONTACT_LINKS.values()) == set(CONTACT_LINK_NAMES)

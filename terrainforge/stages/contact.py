@@ -22,7 +22,7 @@ from scipy.signal import savgol_coeffs, savgol_filter
 from terrainforge import paramspec
 from terrainforge.geometry import point_segment_distance
 from terrainforge.kernels import onset_terms, relative_to_carrier, state_machine
-from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
+from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group, links_param
 from terrainforge.motion import TARGET_FPS
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import (Contacts, Replay, close_gaps, empty_contacts, foot_geoms,
@@ -58,7 +58,7 @@ class ContactParams:
                                        unit="m/s", gt=0, le=1)
     decel: float = param(2.0, "normal deceleration that marks an impact (a support stops a body "
                          "abruptly; a hand pausing mid-air slows down gently)", unit="m/s^2", gt=0)
-    seat_links: tuple = param(SEAT_LINKS, "links that sit (pelvis, hips, thighs), with their own impact "
+    seat_links: tuple = links_param(SEAT_LINKS, "links that sit (pelvis, hips, thighs), with their own impact "
                               "threshold and shortest contact")
     seat_decel: float = param(1.0, "impact threshold of seat_links: a body lowers itself onto a seat "
                               "more gently than a foot lands (hips arrive at 0.15 m/s and stop within "
@@ -77,15 +77,15 @@ class ContactParams:
     initial_band: float = param(0.02, "at frame 0, samples this close to the lowest sample are already "
                                 "in contact (something holds the robot up before the clip starts)",
                                 unit="m", ge=0)
-    upward_links: tuple = param(LEGS_AND_BODY, "links that can only rest on a support from above "
+    upward_links: tuple = links_param(LEGS_AND_BODY, "links that can only rest on a support from above "
                                 "(feet, legs, pelvis); torso and hands may touch supports facing any way")
     upward_cos: float = param(0.8, "upward_links count only where the support normal's z exceeds this "
                               "cosine", ge=-1, le=1)
-    overhead_links: tuple = param(HANDS, "links whose contacts do not count on supports facing down (an "
+    overhead_links: tuple = links_param(HANDS, "links whose contacts do not count on supports facing down (an "
                                   "arm that stops at the top of its swing stops its upward side)")
     overhead_cos: float = param(0.2, "a support faces down when its normal's z is below -overhead_cos",
                                 ge=-1, le=1)
-    carried_links: tuple = param(HANDS + TORSO, "links whose impact is measured relative "
+    carried_links: tuple = links_param(HANDS + TORSO, "links whose impact is measured relative "
                                  "to the body that carries them: a hand that stops because the whole "
                                  "body stopped touched nothing")
     carriers: tuple = param((("hand", "torso"), ("forearm", "torso"), ("torso", "root")),

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from terrainforge.geometry import boxes_overlap, segment_intersects_box
-from terrainforge.links import FEET, HANDS, in_group
+from terrainforge.links import FEET, HANDS, in_group, links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume, supported_share
 
@@ -53,7 +53,7 @@ class ExpandParams:
     max_shrink: float = param(0.06, "furthest a side face is pulled in when the initial box meets the "
                               "robot (a seat's front edge under the thighs hanging over it)", unit="m",
                               ge=0)
-    thin_links: tuple = param(HANDS, "horizontal supports touched only by these (a table under the "
+    thin_links: tuple = links_param(HANDS, "horizontal supports touched only by these (a table under the "
                               "hands) grow as a slab first and then reach down")
     thin_max_depth: float = param(0.1, "by at most this below their top: what lies under a surface only "
                                   "hands touched is not observable", unit="m", gt=0)
@@ -77,7 +77,7 @@ class ExpandParams:
         0.04, "treads whose tops differ by more than this are different levels of a flight: more "
         "than the 1-3 cm by which stances on one tread differ (sole drift, pitched feet), less than "
         "the lowest riser (6 cm)", unit="m", gt=0, le=0.5)
-    standing_links: tuple = param(
+    standing_links: tuple = links_param(
         FEET, "links whose contacts keep contact_tolerance over their own patch while they last when "
         "the patch is tested (a retargeted sole's height drifts 1-3 cm over a stance as the human's "
         "foot rolls heel to toe); any other link sinking into its patch was not resting on the "

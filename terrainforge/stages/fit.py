@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.geometry import min_area_rectangle
-from terrainforge.links import FEET, PELVIS, SEAT_LINKS, THIGHS, in_group
+from terrainforge.links import FEET, PELVIS, SEAT_LINKS, THIGHS, in_group, links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts
 
@@ -52,11 +52,11 @@ class FitParams:
     max_depth: int = param(4, "deepest split recursion", ge=0, le=16)
     slab_thickness: float = param(0.1, "depth of non-horizontal boxes (backrests, walls) behind the "
                                   "contact surface", unit="m", gt=0)
-    seat_links: tuple = param(SEAT_LINKS, "links that sit; a horizontal support touched only by them "
+    seat_links: tuple = links_param(SEAT_LINKS, "links that sit; a horizontal support touched only by them "
                               "must be touched by both sides' hips or thighs (else a raised leg "
                               "pausing, or a post under the pelvis)")
-    pelvis_links: tuple = param(PELVIS, "links that sit on a seat's top: where they touched a support, ...")
-    thigh_links: tuple = param(THIGHS, "... the contacts of these do not set its top (a seated thigh "
+    pelvis_links: tuple = links_param(PELVIS, "links that sit on a seat's top: where they touched a support, ...")
+    thigh_links: tuple = links_param(THIGHS, "... the contacts of these do not set its top (a seated thigh "
                                "slopes down past the seat's front edge towards a knee lower than the hip)")
     pelvis_min: int = param(3, "least contacts of the pelvis links for that", ge=1)
     min_points: int = param(6, "smallest part a split may leave", ge=1)

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from terrainforge.links import HANDS, SUPPORT_LINKS, in_group
+from terrainforge.links import HANDS, SUPPORT_LINKS, in_group, links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 
@@ -46,8 +46,8 @@ class HandsParams:
                             unit="m", gt=0, le=0.2)
     top_reach: float = param(1.0, "largest plan distance of a hand at a top from the body's "
                              "contacts on it (an arm's reach from the hips)", unit="m", gt=0, le=3)
-    hand_links: tuple = param(HANDS, "links of the arms whose contacts and proxies these rules read")
-    body_links: tuple = param(SUPPORT_LINKS, "weight-bearing links: a body on a top rests on these")
+    hand_links: tuple = links_param(HANDS, "links of the arms whose contacts and proxies these rules read")
+    body_links: tuple = links_param(SUPPORT_LINKS, "weight-bearing links: a body on a top rests on these")
     sides: tuple = param(("left", "right"), "prefixes of each arm's geoms and links")
     shoulder_geom: str = param("_shoulder_yaw_collision", "suffix of the upper-arm proxy after the "
                                "side prefix (its end away from the elbow is the shoulder)")

@@ -32,6 +32,7 @@ import numpy as np
 
 from terrainforge import paramspec
 from terrainforge.geometry import quat_to_matrix
+from terrainforge.links import links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay
 
@@ -51,7 +52,7 @@ class ObjectParams:
     reach_margin: float = param(0.05, "added to the distance at which the hands touched the object: "
                                 "retargeted hands float or sink 1-5 cm relative to the true surface",
                                 unit="m", ge=0, le=0.2)
-    hand_links: tuple = param(("left_hand", "right_hand"), "link groups whose samples define the "
+    hand_links: tuple = links_param(("left_hand", "right_hand"), "link groups whose samples define the "
                               "object's reach (they manipulate objects)")
     chunk: int = param(256, "samples processed at once (memory bound: T x chunk x 3 floats a few "
                        "times)", ge=1)

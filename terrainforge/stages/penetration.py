@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainforge.links import HANDS
+from terrainforge.links import HANDS, links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 
@@ -46,7 +46,7 @@ class PenetrationParams:
     column_depth: float = param(0.3, "deepest column probe below the contact", unit="m", ge=0)
     up_cos: float = param(0.7, "a support whose normal's z exceeds this cosine faces up and gets the "
                           "column probes", ge=-1, le=1)
-    thin_links: tuple = param(HANDS, "contacts of these links (hands on a table top, a forearm on a "
+    thin_links: tuple = links_param(HANDS, "contacts of these links (hands on a table top, a forearm on a "
                               "ledge) imply only a thin solid and get no column: the robot may stand "
                               "with its legs right under the table")
     thin_depth: float = param(0.04, "deepest probe of a thin_links contact (a table top is a few cm "

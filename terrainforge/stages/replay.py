@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from terrainforge.motion import Motion
+from terrainforge.links import links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Replay
 
@@ -51,11 +52,11 @@ class ReplayParams:
                                 "or small patches on the capsule proxies (soles on treads, hips and "
                                 "thighs on a seat, palms on a table, shins on a kneeling pad)",
                                 unit="m", gt=0, le=0.2)
-    fine_links: tuple = param(("left_foot", "right_foot", "pelvis", "left_hip", "right_hip",
+    fine_links: tuple = links_param(("left_foot", "right_foot", "pelvis", "left_hip", "right_hip",
                                "left_thigh", "right_thigh", "left_hand", "right_hand",
                                "left_shin", "right_shin"), "links sampled at fine_spacing")
     seed: int = param(0, "seed of the sample placement (fixed so that runs are reproducible)", ge=0)
-    capped_links: tuple = param(("left_foot", "right_foot", "left_hand", "right_hand", "left_hip",
+    capped_links: tuple = links_param(("left_foot", "right_foot", "left_hand", "right_hand", "left_hip",
                                  "right_hip", "left_shin", "right_shin"),
                                 "links whose capsule end caps are sampled; elsewhere a cap is where one "
                                 "proxy of a limb joins the next, inside the real limb")

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
-from terrainforge.links import FEET, SEAT_LINKS, in_group
+from terrainforge.links import FEET, SEAT_LINKS, in_group, links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay, close_gaps
 
@@ -86,10 +86,10 @@ class SeatedParams:
                              "vertical: a reclined seat back tilts the trunk 30-45 degrees; a lying "
                              "body rests along its back, whose own contacts the contact stage makes)",
                              gt=0, le=1)
-    feet: tuple = param(FEET, "links whose proxies make the support hull and whose contacts a "
+    feet: tuple = links_param(FEET, "links whose proxies make the support hull and whose contacts a "
                         "seated body does not load")
-    seat_links: tuple = param(SEAT_LINKS, "links a body sits on")
-    torso: tuple = param(("torso",), "links of the trunk")
+    seat_links: tuple = links_param(SEAT_LINKS, "links a body sits on")
+    torso: tuple = links_param(("torso",), "links of the trunk")
 
 
 # ------------------------------------------------------------------------------------ posture
