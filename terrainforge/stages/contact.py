@@ -16,13 +16,14 @@ import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import maximum_filter1d
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from terrainforge import paramspec
 from terrainforge.geometry import point_segment_distance
-from terrainforge.kernels import onset_terms, relative_to_carrier, state_machine
-from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group
+from terrainforge.kernels import (fell_beyond, jitter_terms, onset_terms, posed_onset_terms, relative_to_carrier,
+                                  rest_means, span_medians, state_machine)
+from terrainforge.kernels import span_means as frame_means
+from terrainforge.links import FEET, HANDS, LEGS_AND_BODY, SEAT_LINKS, TORSO, in_group, links_param
 from terrainforge.motion import TARGET_FPS
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import (Contacts, Replay, close_gaps, empty_contacts, foot_geoms,
@@ -61,7 +62,7 @@ class ContactParams:
                                        unit="m/s", gt=0, le=1)
     decel: float = param(2.0, "normal deceleration that marks an impact (a support stops a body "
                          "abruptly; a hand pausing mid-air slows down gently)", unit="m/s^2", gt=0)
-    seat_links: tuple = param(SEAT_LINKS, "links that sit (pelvis, hips, thighs), with their own impact "
+    seat_links: tuple = links_param(SEAT_LINKS, "links that sit (pelvis, hips, thighs), with their own impact "
                               "threshold and shortest contact")
     seat_decel: float = param(1.0, "impact threshold of seat_links: a body lowers itself onto a seat "
                               "more gently than a foot lands (hips arrive at 0.15 m/s and stop within "
@@ -80,15 +81,15 @@ class ContactParams:
     initial_band: float = param(0.02, "at frame 0, samples this close to the lowest sample are already "
                                 "in contact (something holds the robot up before the clip starts)",
                                 unit="m", ge=0)
-    upward_links: tuple = param(LEGS_AND_BODY, "links that can only rest on a support from above "
+    upward_links: tuple = links_param(LEGS_AND_BODY, "links that can only rest on a support from above "
                                 "(feet, legs, pelvis); torso and hands may touch supports facing any way")
     upward_cos: float = param(0.8, "upward_links count only where the support normal's z exceeds this "
                               "cosine", ge=-1, le=1)
-    overhead_links: tuple = param(HANDS, "links whose contacts do not count on supports facing down (an "
+    overhead_links: tuple = links_param(HANDS, "links whose contacts do not count on supports facing down (an "
                                   "arm that stops at the top of its swing stops its upward side)")
     overhead_cos: float = param(0.2, "a support faces down when its normal's z is below -overhead_cos",
                                 ge=-1, le=1)
-    carried_links: tuple = param(HANDS + TORSO, "links whose impact is measured relative "
+    carried_links: tuple = links_param(HANDS + TORSO, "links whose impact is measured relative "
                                  "to the body that carries them: a hand that stops because the whole "
                                  "body stopped touched nothing")
     carriers: tuple = param((("hand", "torso"), ("forearm", "torso"), ("torso", "root")),
@@ -184,19 +185,27 @@ def beyond_jitter(raw: np.ndarray, smooth: np.ndarray, rel_vel: np.ndarray, nrm:
     times sqrt(2) for a difference of two such velocities, times sqrt(2 ln N), the expected largest
     of the N = T x window x K differences the test reads over the clip (any one of the proxy's K
     samples starts a contact; `samples`: K when `raw` holds only some of them)."""
-    T = raw.shape[0]
+    residual = np.einsum("tki,tki->tk", (raw - smooth).astype(np.float64), nrm)
+    v_n = np.einsum("tki,tki->tk", rel_vel, nrm)
+    return jitter_test((residual ** 2).mean(axis=0), v_n, fps, params,
+                       raw.shape[1] if samples is None else samples)
+
+
+def jitter_test(mean_sq: np.ndarray, v_n: np.ndarray, fps: float, params: ContactParams,
+                samples: int) -> np.ndarray:
+    """`beyond_jitter` from the samples' mean squared residuals along their normals (K,) and their
+    normal velocities relative to the body (T, K) (`kernels.jitter_terms` computes both without
+    the (T, K, 3) temporaries); `samples`: the proxy's samples."""
+    T = v_n.shape[0]
     window = odd_window(params.smoothing_window, fps, params.polyorder, T)
     order = min(params.polyorder, window - 1)
     keep = savgol_coeffs(window, order)[window // 2]       # share of white noise the smoother keeps
     gain = float(np.linalg.norm(savgol_coeffs(window, order, deriv=1, delta=1.0 / fps)))
-    residual = np.einsum("tki,tki->tk", (raw - smooth).astype(np.float64), nrm)
-    sigma = np.sqrt((residual ** 2).mean(axis=0) / max(1.0 - keep, 1e-6))                  # (K,)
+    sigma = np.sqrt(mean_sq / max(1.0 - keep, 1e-6))                                        # (K,)
     width = max(1, int(round(params.decel_window * fps)))
-    K = raw.shape[1] if samples is None else samples       # the proxy's samples, not a chunk's
+    K = samples                                            # the proxy's samples, not a chunk's
     bound = np.sqrt(2.0) * sigma * gain * np.sqrt(2.0 * np.log(max(T * width * K, 2)))
-    v_n = np.einsum("tki,tki->tk", rel_vel, nrm)
-    before = maximum_filter1d(v_n, size=width, axis=0, origin=(width - 1) // 2, mode="nearest")
-    return (before - v_n) > bound[None, :]
+    return fell_beyond(v_n, bound, width)
 
 
 def run_state_machine(smooth: np.ndarray, start_ok: np.ndarray, v_t: np.ndarray,
@@ -253,13 +262,15 @@ def rest_points(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray,
     sphere sample its sphere's lowest point, below a cylinder sample the cylinder's lower surface
     under the axis point (r / cos(tilt) below it; tilts beyond acos(min_cos) count as that), as for
     a long shin that rests on a platform near one end and slopes down past its edge. Pairs, not a
-    frame range: one call serves all of a proxy's contact spans (their frames concatenated)."""
+    frame range: one call serves all of a proxy's contact spans (their frames concatenated). The
+    stage reads these points through `kernels.rest_means` (their means over spans, bit for bit,
+    without holding them); this is the array program it is tested against."""
     half = 0.5 * float(np.linalg.norm(replay.seg_b[0, g] - replay.seg_a[0, g]))
     radius = float(replay.radius[g])
     s = np.clip(local[:, 2], -half, half)
     cap = np.abs(local[:, 2]) > half + 1e-9
     pos = replay.geom_pos[frames, g]                     # (N, 3)
-    axis = replay.geom_rot[frames, g][:, :, 2]          # (N, 3)
+    axis = replay.geom_rot[frames, g, :, 2]              # (N, 3)
     centre = pos + axis * s[:, None]
     drop = np.where(cap, radius, radius / np.maximum(np.sqrt(np.maximum(1.0 - axis[:, 2] ** 2, 0.0)), min_cos))
     centre[:, 2] -= drop
@@ -310,15 +321,17 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
         rel = centres[f] - (centres[others[0]] if others else 0.0)
         sole = sole_height(replay, foot_geoms(replay, f))
         accepted, prev_end, prev_ok, prev_level = [], None, False, np.nan
-        for a, b in zip(*(x.tolist() for x in run_state_machine(smooth, still[:, None], speed, machine)[1:])):
-            level = float(np.median(sole[a:b + 1]))
+        firsts, lasts = run_state_machine(smooth, still[:, None], speed, machine)[1:]
+        levels = span_medians(sole, firsts, lasts).tolist()
+        pelvis = span_medians(replay.root_pos[:, 2] - sole, firsts, lasts).tolist()
+        for a, b, level, height in zip(firsts.tolist(), lasts.tolist(), levels, pelvis):
             if prev_end is None:
                 ok = True                       # the foot's first stance
             elif prev_ok and a <= prev_end + 1 and abs(level - prev_level) <= params.sole_band:
                 ok = True                       # the same stance at the same level, cut by skating
             else:
                 ok = bool(np.linalg.norm(rel[a] - rel[prev_end]) >= params.min_step)
-            carried = float(np.median(replay.root_pos[a:b + 1, 2] - sole[a:b + 1])) >= params.stance_pelvis
+            carried = height >= params.stance_pelvis
             if ok and carried and b - a + 1 >= shortest:
                 accepted.append((a, b))
             prev_end, prev_ok, prev_level = b, ok, level
@@ -341,19 +354,43 @@ def stance_groups(spans, samples: int, pairs: int) -> list[list[tuple[int, int]]
 
 
 def stance_means(replay: Replay, g: int, spans, local: np.ndarray, nrm: np.ndarray,
-                 params: ContactParams) -> tuple[list, list]:
+                 params: ContactParams) -> tuple[np.ndarray, np.ndarray]:
     """Per stance (first, last frame) of proxy g, the mean over its frames of each sample's rest
-    point (n, K, 3) and of its normal's z (n, K), float32 as the normals (T, K, 3): one rest-point
-    call for all the stances; each mean is a mean over axis 0 of its own frames, as before the
-    batching (np.add.reduceat over a 3-D array adds in another order)."""
+    point (n, K, 3) and of its normal's z (n, K), float32 as the normals (T, K, 3): each mean a
+    mean over axis 0 of its own frames (`kernels.rest_means` adds the rest points as numpy would,
+    without holding them; np.add.reduceat over a 3-D array adds in another order)."""
     first, last = (np.array(c) for c in zip(*spans))
     frames, offsets = span_frames(first, last)
-    K = len(local)
-    rest = rest_points(replay, g, np.repeat(frames, K), np.tile(local, (len(frames), 1)),
-                       params.rest_min_cos, params.rest_reach).reshape(len(frames), K, 3)
+    rest = rest_means(replay.geom_pos[frames, g], replay.geom_rot[frames, g, :, 2], offsets,
+                      np.broadcast_to(local, (len(spans), *local.shape)), proxy_half(replay, g),
+                      float(replay.radius[g]), params.rest_min_cos, params.rest_reach)
     up = nrm[frames, :, 2]
-    pieces = list(zip(offsets[:-1], offsets[1:]))
-    return [rest[i:j].mean(axis=0) for i, j in pieces], [up[i:j].mean(axis=0) for i, j in pieces]
+    return rest, np.stack([up[i:j].mean(axis=0) for i, j in zip(offsets[:-1], offsets[1:])])
+
+
+def proxy_half(replay: Replay, g: int) -> float:
+    """Half the length of proxy g's capsule segment (0 for a sphere)."""
+    return 0.5 * float(np.linalg.norm(replay.seg_b[0, g] - replay.seg_a[0, g]))
+
+
+def stance_contacts(replay: Replay, g: int, index: np.ndarray, local: np.ndarray, nrm: np.ndarray,
+                    group, levels: np.ndarray, ks: np.ndarray, firsts: np.ndarray, lasts: np.ndarray,
+                    params: ContactParams) -> tuple[tuple, np.ndarray]:
+    """The stance contacts of one group of a foot's stances (first, last frame; sole `levels`, one
+    each) on the samples `index` of proxy g, as one block of (position, normal, link, sample,
+    first, last, rest) arrays, stance by stance, and which of the impact spans (column ks, frames
+    firsts..lasts) they replace: those of a sole sample that overlap one of its stances."""
+    rest, nz = stance_means(replay, g, group, local, nrm, params)        # (n, K, 3), (n, K)
+    sole = (rest[:, :, 2] <= levels[:, None] + params.sole_band) & (nz < 0.5)      # (n, K)
+    a, b = (np.array(c, np.int64) for c in zip(*group))
+    # the stances are sorted and disjoint: those overlapping a span form the range lo..hi
+    lo, hi = np.searchsorted(b, firsts, "left"), np.searchsorted(a, lasts, "right")
+    count = np.concatenate([np.zeros((1, sole.shape[1]), np.int64), np.cumsum(sole, axis=0)])
+    replaced = (count[np.maximum(hi, lo), ks] - count[lo, ks]) > 0
+    s, k = np.nonzero(sole)
+    n = len(s)
+    return (rest[s, k], np.tile([0.0, 0.0, -1.0], (n, 1)), replay.sample_link[index[k]], index[k],
+            a[s], b[s], rest[s, k]), replaced
 
 
 def inside_ankle(replay: Replay, g: int, local: np.ndarray, link: str, params: ContactParams) -> np.ndarray:
@@ -409,7 +446,7 @@ def detect_contacts(replay: Replay, params: ContactParams = ContactParams()) -> 
 class ClipEvidence:
     """What every proxy's contacts read from the whole clip: the lowest sample at the first frame,
     the root's acceleration, link roles, carriers (with their smoothed pose and its second
-    derivative, (T, 12) each) and the feet's stances and sole heights."""
+    derivative, (T, 12) each) and the feet's stances with their sole levels."""
 
     lowest: float
     root_vel: np.ndarray
@@ -419,7 +456,7 @@ class ClipEvidence:
     carrier_of: dict
     carrier_pose: dict
     stances: dict
-    soles: dict
+    levels: dict        # per foot, the median sole height over each of its stances
 
     @classmethod
     def of(cls, replay: Replay, params: ContactParams) -> "ClipEvidence":
@@ -433,7 +470,14 @@ class ClipEvidence:
                    carrier_of=carrier_of,
                    carrier_pose={c: proxy_kinematics(replay, c, params)[0:3:2]
                                  for c in set(carrier_of.values()) if c >= 0},
-                   stances=stances, soles={f: sole_height(replay, foot_geoms(replay, f)) for f in stances})
+                   stances=stances, levels={f: stance_levels(sole_height(replay, foot_geoms(replay, f)), spans)
+                                            for f, spans in stances.items()})
+
+
+def stance_levels(sole: np.ndarray, spans) -> np.ndarray:
+    """(n,) median of the sole height (T,) over each stance (first, last frame)."""
+    first, last = (np.array(c, np.int64) for c in zip(*spans)) if len(spans) else (np.zeros(0, np.int64),) * 2
+    return span_medians(sole, first, last)
 
 
 def proxy_kinematics(replay: Replay, g: int, params: ContactParams) -> tuple[np.ndarray, ...]:
@@ -455,12 +499,20 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, samples: int, pose
     smooth_pose, vel_pose, acc_pose, raw_pose = poses
     local, local_n = replay.sample_local[index], replay.normal_local[index]
     smooth = _at(smooth_pose, local, True)
-    vel = _at(vel_pose, local, True)
-    acc = _at(acc_pose, local, True)
     nrm = _at(raw_pose, local_n, False)
     link = replay.sample_link[index[0]]
     carried, seat = clip.carried_link[link], clip.seat_link[link]
     decel = params.seat_decel if seat else params.decel
+    if not carried and len(local) >= 2:
+        # the impact test reads the samples' own velocity and acceleration: computed from the
+        # proxy's pose derivatives inside the kernel, never held
+        start_ok, v_t = posed_onset_terms(vel_pose, acc_pose, local, nrm, decel,
+                                          max(1, int(round(params.decel_window * fps))),
+                                          params.still_normal_speed, params.still_tangent_speed,
+                                          params.decel_alignment)
+        vel = acc = None
+    else:
+        vel, acc = _at(vel_pose, local, True), _at(acc_pose, local, True)
     if carried:
         carrier = clip.carrier_of.get(link, -1)
         relative = acc - clip.root_acc.astype(np.float32)
@@ -469,12 +521,17 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, samples: int, pose
         else:
             acc = (relative, relative_to_carrier(acc, smooth, *clip.carrier_pose[carrier]))
             decel = (params.carried_decel, params.carrier_decel)
-    start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
+    if vel is not None:
+        start_ok, v_t = contact_onsets(vel, acc, nrm, fps, params, decel)
     if carried:
         # relative to the root's translation, the impact test's first measure: a hand placed on
         # a box the body leans onto moves little relative to the torso that carries it
-        start_ok &= beyond_jitter(_at(raw_pose, local, True), smooth, vel - clip.root_vel.astype(np.float32),
-                                  nrm, fps, params, samples)
+        if len(local) >= 2:
+            start_ok &= jitter_test(*jitter_terms(raw_pose, local, smooth, vel, clip.root_vel, nrm), fps,
+                                    params, samples)
+        else:
+            start_ok &= beyond_jitter(_at(raw_pose, local, True), smooth, vel - clip.root_vel.astype(np.float32),
+                                      nrm, fps, params, samples)
     del vel, acc
     start_ok &= ~inside_ankle(replay, g, local, replay.link_names[link], params)[None, :]
     first = _at(raw_pose[:1], local, True)[0]
@@ -487,18 +544,18 @@ def proxy_contacts(replay: Replay, g: int, index: np.ndarray, samples: int, pose
     keep = lasts - firsts + 1 >= np.where((lasts == T - 1) & seat, min_frames, shortest)
     name = replay.link_names[link]
     blocks = []
-    for group in stance_groups(clip.stances.get(name, ()), len(local), REST_PAIRS):
+    stances, levels = clip.stances.get(name, ()), clip.levels.get(name)
+    done = 0
+    for group in stance_groups(stances, len(local), REST_PAIRS):
         # the foot's samples that would rest on its lowest level stand for the whole stance (a
         # retargeted foot may stand pitched, even on its tip); impact spans of theirs within it
         # go (a rolling foot's, with tilted mean normals)
-        for (a, b), rest, nz in zip(group, *stance_means(replay, g, group, local, nrm, params)):
-            level = float(np.median(clip.soles[name][a:b + 1]))
-            sole = np.flatnonzero((rest[:, 2] <= level + params.sole_band) & (nz < 0.5))
-            keep &= ~(np.isin(ks, sole) & (firsts <= b) & (lasts >= a))
-            # a stance bears weight: its support faces up and lies where the foot rests
-            n = len(sole)
-            blocks.append((rest[sole], np.tile([0.0, 0.0, -1.0], (n, 1)), replay.sample_link[index[sole]],
-                           index[sole], np.full(n, a), np.full(n, b), rest[sole]))
+        # a stance bears weight: its support faces up and lies where the foot rests
+        block, replaced = stance_contacts(replay, g, index, local, nrm, group, levels[done:done + len(group)],
+                                          ks, firsts, lasts, params)
+        done += len(group)
+        keep &= ~replaced
+        blocks.append(block)
     ks, firsts, lasts = ks[keep], firsts[keep], lasts[keep]
     # spans in groups of at most REST_PAIRS frames (a longer span alone): each span's means are
     # its own segment sums, so the grouping changes no result
@@ -518,12 +575,10 @@ def span_means(replay: Replay, g: int, index: np.ndarray, local: np.ndarray, smo
     span (column ks of `index`, frames firsts..lasts) the mean smoothed position (T, K, 3 arrays
     `smooth`), the mean normal (of `nrm`) made unit, and the mean rest point."""
     frames, offsets = span_frames(firsts, lasts)
-    length = (lasts - firsts + 1)[:, None]
-    column = np.repeat(ks, lasts - firsts + 1)
-    # per-span means as segment sums in frame order, as mean(axis=0) adds them
-    mean = lambda x: np.add.reduceat(x, offsets[:-1], axis=0, dtype=np.float64) / length  # noqa: E731
-    rests = mean(rest_points(replay, g, frames, local[column], params.rest_min_cos, params.rest_reach))
-    positions, normals = mean(smooth[frames, column]), mean(nrm[frames, column])
+    rests = rest_means(replay.geom_pos[frames, g], replay.geom_rot[frames, g, :, 2], offsets,
+                       local[ks][:, None], proxy_half(replay, g), float(replay.radius[g]),
+                       params.rest_min_cos, params.rest_reach, pairwise=True)[:, 0]
+    positions, normals = frame_means(smooth, ks, firsts, lasts), frame_means(nrm, ks, firsts, lasts)
     norms = np.array([max(np.sqrt(n @ n), 1e-9) for n in normals])
     return (positions, normals / norms[:, None], replay.sample_link[index[ks]], index[ks], firsts, lasts, rests)
 
@@ -533,9 +588,10 @@ def plausible_supports(contacts: Contacts, params: ContactParams = ContactParams
     surface is a leg pausing mid-stride, not a support; a hand or forearm held up against a
     surface facing down (a ceiling) is an arm that stopped at the top of its swing (a strike, a
     pose, arms raised while lying), nothing in motion data holds a hand from above."""
-    names = np.array(contacts.link_names)[contacts.link] if len(contacts) else np.zeros(0, str)
-    legs = np.array([any(n.endswith(k) for k in params.upward_links) for n in names], bool)
-    arms = np.array([any(n.endswith(k) for k in params.overhead_links) for n in names], bool)
+    # per link name, then per contact
+    legs = np.array([any(n.endswith(k) for k in params.upward_links) for n in contacts.link_names], bool)
+    arms = np.array([any(n.endswith(k) for k in params.overhead_links) for n in contacts.link_names], bool)
+    legs, arms = legs[contacts.link], arms[contacts.link]
     support_z = -contacts.normal[:, 2]
     upward = support_z > params.upward_cos
     overhead = support_z < -params.overhead_cos

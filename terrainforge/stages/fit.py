@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.geometry import min_area_rectangle
-from terrainforge.links import FEET, SEAT_LINKS, in_group
+from terrainforge.links import FEET, PELVIS, SEAT_LINKS, THIGHS, in_group, links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts
 
@@ -52,9 +52,13 @@ class FitParams:
     max_depth: int = param(4, "deepest split recursion", ge=0, le=16)
     slab_thickness: float = param(0.1, "depth of non-horizontal boxes (backrests, walls) behind the "
                                   "contact surface", unit="m", gt=0)
-    seat_links: tuple = param(SEAT_LINKS, "links that sit; a horizontal support touched only by them "
+    seat_links: tuple = links_param(SEAT_LINKS, "links that sit; a horizontal support touched only by them "
                               "must be touched by both sides' hips or thighs (else a raised leg "
                               "pausing, or a post under the pelvis)")
+    pelvis_links: tuple = links_param(PELVIS, "links that sit on a seat's top: where they touched a support, ...")
+    thigh_links: tuple = links_param(THIGHS, "... the contacts of these do not set its top (a seated thigh "
+                               "slopes down past the seat's front edge towards a knee lower than the hip)")
+    pelvis_min: int = param(3, "least contacts of the pelvis links for that", ge=1)
     min_points: int = param(6, "smallest part a split may leave", ge=1)
     merge_gap: float = param(0.02, "grown boxes at one height whose footprints come this close may "
                              "merge", unit="m", ge=0)
@@ -159,6 +163,17 @@ def travel_angle(contacts: Contacts, members: np.ndarray, travel: Travel | None,
     return float(np.arctan2(step[1], step[0]))
 
 
+def support_level(contacts: Contacts, members: np.ndarray, z: np.ndarray, params: FitParams) -> float:
+    """The top of a horizontal cluster from its contacts' rest heights `z` (M,): their lowest level,
+    leaving out the thighs where a seated pelvis touched it."""
+    names = [contacts.link_names[k] for k in contacts.link[members]]
+    pelvis = np.array([in_group(n, params.pelvis_links) for n in names], bool)
+    if pelvis.sum() >= params.pelvis_min:
+        keep = ~np.array([in_group(n, params.thigh_links) for n in names], bool)
+        return lowest_level(z[keep], params.level_band, params.level_percentile)
+    return lowest_level(z, params.level_band, params.level_percentile)
+
+
 def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
                 params: FitParams = FitParams(), depth: int = 0,
                 travel: Travel | None = None) -> list[BoxFit]:
@@ -167,7 +182,7 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
     horizontal = support[2] > params.up_cos
     if horizontal:
         points = contacts.rest[members]
-        top = lowest_level(points[:, 2], params.level_band, params.level_percentile)
+        top = support_level(contacts, members, points[:, 2], params)
         touching = (points[:, 2] >= top - params.touch_band) & (points[:, 2] <= top + params.hover_band)
         if touching.sum() < 3:
             touching = np.ones(len(members), bool)
@@ -176,6 +191,8 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
         # patch has that foot's yaw
         one_foot = len(np.unique(contacts.link[members])) == 1
         angle = heading if heading is not None and one_foot else plan_angle(points[touching, :2])
+        if heading is not None and abs(np.cos(angle - heading)) < abs(np.sin(angle - heading)):
+            angle += np.pi / 2     # a tread's axis 0 runs along the travel (expand's step edges)
         angle = (angle + np.pi / 2) % np.pi - np.pi / 2   # a box's yaw is defined modulo pi
         c, s = np.cos(angle), np.sin(angle)
         rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
