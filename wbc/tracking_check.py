@@ -68,29 +68,48 @@ def evaluate_tracking(model: BehaviorWorldModel, library: MotionLibrary, steps: 
     """Deterministic rollouts of `model` on every clip of `library` (see the module docstring).
 
     Returns ``mpkpe_mm``, ``success`` (share of frames) and ``frames`` (frames evaluated)."""
-    from wbc.env import TrackingEnv
-    if steps < 1 or starts_per_clip < 1:
-        raise ValueError(f"steps ({steps}) and starts_per_clip ({starts_per_clip}) must be >= 1")
+    policy = TrackingPolicy(copy.deepcopy(model), filter_commands=False, deterministic=True)
+
+    return evaluate_actions(lambda env, obs: policy.act(obs.prop, obs.prev_action, obs.ref), library,
+                            steps, starts_per_clip, cfg, num_threads,
+                            on_reset=lambda env: policy.reset(num_envs=env.num_envs))
+
+
+def evaluation_starts(library: MotionLibrary, starts_per_clip: int = 2) -> list[tuple[int, int]]:
+    """The fixed (clip, frame) starts of an evaluation: `starts_per_clip` evenly spaced frames."""
     starts = []
     for c in range(library.num_clips):
         last = int(library.clip_length[c]) - 2
         for k in range(starts_per_clip):
             starts.append((c, int(round(last * k / starts_per_clip))))
+    return starts
+
+
+def evaluate_actions(act, library: MotionLibrary, steps: int = 100, starts_per_clip: int = 2,
+                     cfg: EnvConfig | None = None, num_threads: int = 1, on_reset=None) -> dict:
+    """The rollouts of `evaluate_tracking` with actions from ``act(env, obs) -> (N, 29)``
+    (normalized actions; `env` is the evaluation `TrackingEnv`): a policy, or a scripted
+    controller such as PD targets at the reference (`benchmarks/scripted_policies.py`);
+    ``on_reset(env)`` runs once after the env's reset (a policy clears its cache there)."""
+    from wbc.env import TrackingEnv
+    if steps < 1 or starts_per_clip < 1:
+        raise ValueError(f"steps ({steps}) and starts_per_clip ({starts_per_clip}) must be >= 1")
+    starts = evaluation_starts(library, starts_per_clip)
     env = TrackingEnv(library, len(starts), evaluation_config(cfg), seed=0, num_threads=num_threads,
                       sampler=FixedStarts(starts))
-    policy = TrackingPolicy(copy.deepcopy(model), filter_commands=False, deterministic=True)
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
         obs = env.reset()
-        policy.reset(num_envs=env.num_envs)
+        if on_reset is not None:
+            on_reset(env)
         # frames each rollout runs: up to `steps`, or to its clip's end
         planned = np.array([min(steps, int(library.clip_length[c]) - 1 - f) for c, f in starts])
         running = np.ones(env.num_envs, bool)       # the clip has not ended
         within = np.ones(env.num_envs, bool)        # no failure row has fired yet
         error_sum, frames, ok_frames = 0.0, 0, 0
         for _ in range(steps):
-            result = env.step(policy.act(obs.prop, obs.prev_action, obs.ref))
+            result = env.step(act(env, obs))
             fired = np.zeros(env.num_envs, bool)
             for value in result.info["terminations"].values():
                 fired |= value
@@ -107,3 +126,22 @@ def evaluate_tracking(model: BehaviorWorldModel, library: MotionLibrary, steps: 
         torch.set_num_threads(threads)
         env.close()
     return {"mpkpe_mm": 1000.0 * error_sum / frames, "success": ok_frames / frames, "frames": frames}
+
+
+def reference_actions(env, gravity_compensation: bool = False) -> np.ndarray:
+    """A scripted controller for `evaluate_actions` and the training env: the normalized actions
+    whose PD targets are the joint positions of each env's next reference frame (the frame the
+    step is scored against), i.e. a policy that holds the reference perfectly in joint space.
+
+    `gravity_compensation` adds to each target the joint torque that holds the current state
+    still, MuJoCo's bias force (gravity, Coriolis) minus the constraint force (contacts, joint
+    limits) of the last step, divided by the joint's kp: the PD torque then also carries the
+    robot's weight (the stance legs' share comes through the contacts). An oracle: it reads the
+    simulator, nothing a policy observes."""
+    lib, L = env.library, env.layout
+    idx = lib.frame_index(env.clip, env.frame + 1)
+    target = lib.qpos[idx][:, L.joint_qpos]
+    if gravity_compensation:
+        hold = np.stack([d.qfrc_bias[L.joint_dof] - d.qfrc_constraint[L.joint_dof] for d in env.datas])
+        target = target + hold / L.gains["kp"]
+    return (target - env.default_pose - env.joint_offset) / env.action_scale

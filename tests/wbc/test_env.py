@@ -351,3 +351,33 @@ def test_observation_layout_tables_give_the_report_sizes_and_the_env_fills_them(
     np.testing.assert_array_equal(obs.critic[:, CRITIC["padding"]], 0.0)
     np.testing.assert_allclose(obs.prop[:, PROP["projected_gravity"]], [[0, 0, -1]] * 2, atol=1e-6)
     np.testing.assert_array_equal(obs.critic[:, CRITIC["history"]].reshape(2, 10, -1)[:, -1, :PROP.size], obs.prop)
+
+
+def test_reference_controller_targets_the_next_frame_and_sags_without_gravity_compensation():
+    """`reference_actions`: PD targets at the next reference frame's joints (the frame the step
+    is scored against). Under mjlab's soft gains a robot holding them sags under its weight
+    (knee kp 99 N m/rad against ~15 N m of load: 9 degrees in 0.2 s); the oracle that adds the
+    holding torque (bias minus constraint force) / kp does not."""
+    from terrainforge.motion import G1_JOINT_NAMES
+    from wbc.tracking_check import FixedStarts, reference_actions
+    rec = standing(frames=60)
+    q = rec.qpos.copy()
+    shoulder = 7 + G1_JOINT_NAMES.index("left_shoulder_pitch_joint")
+    q[:, shoulder] += np.linspace(0.0, -0.5, 60)        # the left arm rises over the clip
+    lib = MotionLibrary.from_records([replace(rec, qpos=q)])
+    env = TrackingEnv(lib, 1, QUIET, seed=0, num_threads=1, sampler=FixedStarts([(0, 0)]))
+    env.reset()
+    a = reference_actions(env)
+    target = env.default_pose + env.joint_offset + env.action_scale * a
+    np.testing.assert_allclose(target[0], q[env.frame[0] + 1, 7:][env.layout.joint_qpos - 7], atol=1e-9)
+    knees = [G1_JOINT_NAMES.index(j) for j in ("left_knee_joint", "right_knee_joint")]
+    sag = {}
+    for gravity in (False, True):
+        env = TrackingEnv(MotionLibrary.from_records([standing(frames=60)]), 1, QUIET, seed=0, num_threads=1,
+                          sampler=FixedStarts([(0, 0)]))
+        env.reset()
+        for _ in range(10):
+            env.step(reference_actions(env, gravity_compensation=gravity))
+        sag[gravity] = np.degrees(env.buf["qpos"][0, env.layout.joint_qpos[knees]] - default_joint_pose()[knees])
+    assert (sag[False] > 3.0).all(), sag          # the knees bend under the robot's weight
+    assert (np.abs(sag[True]) < 0.5 * sag[False]).all(), sag
