@@ -17,6 +17,10 @@ success thresholds. Criteria (printed, exit status 1 when one fails):
   them move the mean of the last 100 episodes by more than any change in tracking does;
 * mean step reward of the last tenth positive.
 
+Before training, two controllers that need no learning are evaluated the same way on the training
+clips (`scripted_floor`; benchmarks/scripted_policies.py): PD targets at the reference, and the
+same plus the oracle holding torque; the curves show them as horizontal lines.
+
 Each iteration's line also shows the update's KL (`policy/update_kl`, what the adaptive learning
 rate reacts to) and the shares of the episodes that ended in it by each cause (`env.end_causes`:
 the failure rows, recovery time-out, clip end, time-out); `learning.csv` holds every share.
@@ -109,6 +113,7 @@ def run(args) -> int:
               f"{row['held_out_success']:.3f}", flush=True)
         return row
 
+    scripted = scripted_floor(train_lib, args)
     rows = [{"iteration": 0, **evaluate(0)}]
     t0 = time.perf_counter()
     while trainer.iteration < args.iterations:
@@ -131,12 +136,27 @@ def run(args) -> int:
         rows.append(row)
     env.close()
     _write_csv(out / "learning.csv", rows)
-    png = _plot(out / "learning.png", rows, args)
+    png = _plot(out / "learning.png", rows, args, scripted)
     if png is not None and args.copy_to_docs:
         target = ROOT / "docs" / ("learning_quick.png" if args.quick else "learning.png")
         shutil.copyfile(png, target)
         print(f"curves: {target.relative_to(ROOT)}")
     return _verdict(rows, args)
+
+
+def scripted_floor(lib, args) -> dict[str, float]:
+    """Training-clip MPKPE (mm) of two controllers that need no learning, under the same
+    evaluation (benchmarks/scripted_policies.py): PD targets at the reference, and the same plus
+    the oracle holding torque (MuJoCo's bias minus constraint force, / kp)."""
+    from wbc.tracking_check import evaluate_actions, reference_actions
+    out = {}
+    for name, gravity in (("reference targets", False), ("reference + holding torque (oracle)", True)):
+        m = evaluate_actions(lambda env, obs, g=gravity: reference_actions(env, g), lib, steps=args.eval_steps,
+                             starts_per_clip=args.starts, num_threads=args.threads)
+        out[name] = m["mpkpe_mm"]
+    print("  scripted controllers, training clips: " + ", ".join(f"{k} {v:.0f} mm" for k, v in out.items()),
+          flush=True)
+    return out
 
 
 def end_shares(stats: dict, causes) -> dict[str, float]:
@@ -181,7 +201,7 @@ def _write_csv(path: Path, rows: list[dict]) -> None:
         writer.writerows(rows)
 
 
-def _plot(path: Path, rows: list[dict], args) -> Path | None:
+def _plot(path: Path, rows: list[dict], args, scripted: dict | None = None) -> Path | None:
     try:
         import matplotlib
         matplotlib.use("Agg")
@@ -196,8 +216,13 @@ def _plot(path: Path, rows: list[dict], args) -> Path | None:
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
     ax[0, 0].plot(it_e, [r["train_mpkpe_mm"] for r in evals], "o-", label="training clips")
     ax[0, 0].plot(it_e, [r["held_out_mpkpe_mm"] for r in evals], "s--", label="held-out clip")
+    for (name, value), style in zip((scripted or {}).items(), (":", "-.")):
+        ax[0, 0].axhline(value, color="gray", ls=style, lw=1, label=f"{name}, training clips")
+    if evals:
+        first = np.mean([r["train_mpkpe_mm"] for r in evals[:2]])
+        ax[0, 0].axhline(0.7 * first, color="red", ls="--", lw=1, label="criterion: 30 % below the first two")
     ax[0, 0].set_ylabel("MPKPE, 14 tracked links (mm)")
-    ax[0, 0].legend()
+    ax[0, 0].legend(fontsize=7, loc="center right")
     ax[0, 1].plot(it_e, [r["train_success"] for r in evals], "o-", label="training clips")
     ax[0, 1].plot(it_e, [r["held_out_success"] for r in evals], "s--", label="held-out clip")
     ax[0, 1].set_ylabel("share of frames within thresholds")
@@ -212,7 +237,8 @@ def _plot(path: Path, rows: list[dict], args) -> Path | None:
     for a in ax.ravel():
         a.set_xlabel("PPO iteration")
         a.grid(alpha=0.3)
-    fig.suptitle(f"wbc train, tiny preset, {args.envs} envs ({'--quick' if args.quick else 'full'} run)")
+    fig.suptitle(f"wbc train, tiny preset, {args.envs} envs ({'--quick' if args.quick else 'full'} run, "
+                 f"{time.strftime('%Y-%m-%d')})")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
