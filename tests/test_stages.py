@@ -205,3 +205,26 @@ def test_out_of_range_parameters_are_refused(bad):
     with pytest.raises(ParamsError, match=f"{stage}.{name}"):
         PipelineParams.from_dict(bad)
     PipelineParams.from_dict({"replay": {"seed": 0}})     # zero is a valid seed
+
+
+def test_a_foot_past_a_box_corner_shrinks_both_faces_of_that_corner():
+    from terrainforge.stages.expand import LocalCapsules, shrink_to_clear
+    # a 0.3 x 0.3 box (top at z = 0); two 2 cm capsules below its top cut its +x +y corner, one
+    # along x 1 cm inside the +y face, one along y 1 cm inside the +x face (a heel and a toe
+    # stepping down past the corner): each face alone would have to move 7 cm (more than
+    # max_shrink, 6 cm) to clear the capsule along it, but 3 cm clears the one across it
+    a = np.array([[0.10, 0.14, -0.1], [0.14, 0.10, -0.1]])
+    b = np.array([[0.30, 0.14, -0.1], [0.14, 0.30, -0.1]])
+    caps = LocalCapsules(a, b, np.full(2, 0.02), np.zeros(2), np.full(2, 0.02), np.zeros(2))
+    lo, hi = np.array([-0.15, -0.15, -0.3]), np.array([0.15, 0.15, 0.0])
+    shrink = ExpandParams().max_shrink
+    assert not caps.clear(lo, hi)
+    for axis in (0, 1):
+        h = hi.copy()
+        h[axis] -= shrink
+        assert not caps.clear(lo, h)
+    l2, h2 = shrink_to_clear(caps, lo, hi, ExpandParams())
+    assert caps.clear(l2, h2)
+    assert np.allclose(l2, lo) and h2[2] == hi[2]
+    # both faces of that corner pulled in together, by the least that clears: 3 cm (to the search's step)
+    assert h2[0] == pytest.approx(h2[1]) and h2[0] == pytest.approx(0.12, abs=shrink / 2 ** 9)

@@ -210,19 +210,34 @@ def _search(test, lo_value: float, hi_value: float, iterations: int) -> float:
 
 def shrink_to_clear(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params: ExpandParams):
     """Pull the side faces in (each by at most `max_shrink`) where the contact patch's padding
-    reaches into the robot, e.g. a seat's front edge under the thighs hanging over it."""
+    reaches into the robot, e.g. a seat's front edge under the thighs hanging over it. When no face
+    alone clears it, the two faces of one corner are pulled in together (a foot stepping down past
+    a box's corner, a thigh brushing it, cut both faces there), the corner that needs least."""
     lo, hi = lo.copy(), hi.copy()
+
+    def pulled(faces, g):
+        l, h = lo.copy(), hi.copy()
+        for axis, side in faces:
+            (h if side > 0 else l)[axis] -= side * (params.max_shrink - g)
+        return l, h
+
     for axis in (0, 1):
         for side in (-1, 1):
-            def shrunk_clear(g, axis=axis, side=side):
-                l, h = lo.copy(), hi.copy()
-                (h if side > 0 else l)[axis] -= side * (params.max_shrink - g)
-                return caps.clear(l, h)
-            if not shrunk_clear(0.0):
+            face = ((axis, side),)
+            if not caps.clear(*pulled(face, 0.0)):
                 continue   # this face alone does not clear it; leave it
-            g = _search(shrunk_clear, 0.0, params.max_shrink, params.iterations)
-            (hi if side > 0 else lo)[axis] -= side * (params.max_shrink - g)
-    return lo, hi
+            g = _search(lambda g: caps.clear(*pulled(face, g)), 0.0, params.max_shrink, params.iterations)
+            lo, hi = pulled(face, g)
+    if caps.clear(lo, hi):
+        return lo, hi
+    best = None
+    for corner in (((0, sx), (1, sy)) for sx in (-1, 1) for sy in (-1, 1)):
+        if not caps.clear(*pulled(corner, 0.0)):
+            continue
+        g = _search(lambda g: caps.clear(*pulled(corner, g)), 0.0, params.max_shrink, params.iterations)
+        if best is None or g > best[0]:
+            best = (g, corner)
+    return pulled(best[1], best[0]) if best is not None else (lo, hi)
 
 
 def prune_to_clear(fit: BoxFit, caps: LocalCapsules, contacts: Contacts, lo: np.ndarray,
