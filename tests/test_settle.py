@@ -104,3 +104,23 @@ def test_cheapest_moves_prefers_one_face_that_clears_everything():
     out = cheapest_moves(moves, limits)
     assert np.allclose(out, [0.010, 0, 0, 0, 0, 0]) or np.allclose(out, [0, 0.010, 0.010, 0.05, 0, 0])
     assert ((moves <= out + 1e-12).any(axis=1)).all()
+
+
+def test_face_moves_are_exact_near_an_edge():
+    from terrainforge.stages.settle import FACES, face_moves
+    lo, hi = -np.ones(3) * 0.5, np.ones(3) * 0.5
+    # a point 3 cm past the +x face and 4 cm past the +y face, level with the box's middle, that
+    # must be 10 cm away: over the +x face's plane it needs sqrt(0.1^2 - 0.04^2) = 0.0917 m, so the
+    # +x face moves in 0.0617 m (the plane test asked 0.07), and the +y face likewise
+    p = np.array([[0.53, 0.54, 0.0]])
+    moves = dict(zip(FACES, face_moves(p, np.array([0.1]), lo, hi)[0]))
+    assert moves[(0, 1)] == pytest.approx(-0.03 + np.sqrt(0.1 ** 2 - 0.04 ** 2))
+    assert moves[(1, 1)] == pytest.approx(-0.04 + np.sqrt(0.1 ** 2 - 0.03 ** 2))
+    # over a face (no offset outside the others) it is the plane test
+    q = np.array([[0.45, 0.0, 0.0]])
+    assert dict(zip(FACES, face_moves(q, np.array([0.1]), lo, hi)[0]))[(0, 1)] == pytest.approx(0.15)
+    # after the move the point is exactly `clearance` from the box
+    moved = hi.copy()
+    moved[0] -= moves[(0, 1)]
+    gap = np.linalg.norm(np.maximum(np.maximum(lo - p[0], p[0] - moved), 0.0))
+    assert gap == pytest.approx(0.1)

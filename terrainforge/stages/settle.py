@@ -9,8 +9,10 @@ i.e. the top of a horizontal support, which is then at the sunken link's surface
 the others). The moves are then tightened so that each face moves only as far as the samples no
 other face clears require. Faces only move inwards, so no new penetration can appear.
 
-A sample counts as cleared by a face when it lies beyond that face's plane by its radius less
-`max_depth`; that is conservative at box edges.
+A sample counts as cleared by a face when its distance to the box with that face moved is its
+radius less `max_depth`: beyond the face's plane by that much over the face, by less near an edge
+or a corner, where the distance is to the edge or the corner (a thigh grazing a box's corner lowers
+no top).
 
 A link landing on a top overshoots it just before its contact starts (retargeted and resampled
 feet dip 1-4 cm below the tread for a frame or two, then stand on it): within `landing_window`
@@ -89,11 +91,17 @@ def landing_proxies(volume: RobotVolume, contacts: Contacts, members: np.ndarray
 
 
 def face_moves(points: np.ndarray, clearance: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """(P, 6) inward move of each face (FACES order) that alone puts each point `clearance` beyond it."""
+    """(P, 6) inward move of each face (FACES order) that alone puts each point (P, 3) `clearance`
+    (P,) away from the box [lo, hi]: beyond the face's plane by as much as the point's offsets
+    outside the other faces leave to make up (the whole clearance over the face, less near an edge
+    or a corner, where the distance to the box is to that edge or corner)."""
+    outside = np.maximum(np.maximum(lo - points, points - hi), 0.0)          # (P, 3)
     moves = np.empty((len(points), len(FACES)))
     for j, (axis, side) in enumerate(FACES):
-        moves[:, j] = (hi[axis] - points[:, axis] + clearance) if side > 0 else \
-                      (points[:, axis] + clearance - lo[axis])
+        lateral = (outside ** 2).sum(axis=1) - outside[:, axis] ** 2
+        beyond = np.sqrt(np.maximum(clearance ** 2 - lateral, 0.0))
+        moves[:, j] = (hi[axis] - points[:, axis] + beyond) if side > 0 else \
+                      (points[:, axis] + beyond - lo[axis])
     return moves
 
 
