@@ -55,6 +55,30 @@ def _posed(pose, local, t, out):
             out[i, k] = _fma32(o, np.float32(1.0), acc)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _still(v0, v1, v2, n0, n1, n2, still_n, still_t):
+    # (tangential speed, whether the sample is still) from its velocity and normal
+    v_n = (v0 * n0 + v1 * n1) + v2 * n2
+    t0, t1, t2 = v0 - v_n * n0, v1 - v_n * n1, v2 - v_n * n2
+    speed = np.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
+    return speed, (abs(v_n) < still_n) & (speed < still_t)
+
+
+@njit(cache=True, nogil=True)
+def _impact_within(start, measure, width, limit):
+    # a still sample starts a contact when the maximum of its impact measure over the trailing
+    # window [t - width + 1, t] (clamped at the first frame) exceeds the limit
+    T, K = start.shape
+    for t in range(T):
+        for k in range(K):
+            if start[t, k]:
+                best = measure[t, k]
+                for s in range(max(0, t - width + 1), t):
+                    if measure[s, k] > best:
+                        best = measure[s, k]
+                start[t, k] = best > limit
+
+
 @njit(cache=True, nogil=True)
 def _onsets(vel, nrm, first, second, limits, width, still_n, still_t, alignment, zero):
     # component-major (T, 3, K) arrays: the inner loop over samples reads each component
@@ -64,13 +88,8 @@ def _onsets(vel, nrm, first, second, limits, width, still_n, still_t, alignment,
     v_t = np.empty((T, K), vel.dtype)
     for t in range(T):
         for k in range(K):
-            v0, v1, v2 = vel[t, 0, k], vel[t, 1, k], vel[t, 2, k]
-            n0, n1, n2 = nrm[t, 0, k], nrm[t, 1, k], nrm[t, 2, k]
-            v_n = (v0 * n0 + v1 * n1) + v2 * n2
-            t0, t1, t2 = v0 - v_n * n0, v1 - v_n * n1, v2 - v_n * n2
-            speed = np.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
-            v_t[t, k] = speed
-            start[t, k] = (abs(v_n) < still_n) & (speed < still_t)
+            v_t[t, k], start[t, k] = _still(vel[t, 0, k], vel[t, 1, k], vel[t, 2, k], nrm[t, 0, k], nrm[t, 1, k],
+                                            nrm[t, 2, k], still_n, still_t)
     measure = np.empty((T, K), vel.dtype)
     for m in range(len(limits)):
         acc, limit = first if m == 0 else second, limits[m]
@@ -81,15 +100,7 @@ def _onsets(vel, nrm, first, second, limits, width, still_n, still_t, alignment,
                 a_n = (a0 * n0 + a1 * n1) + a2 * n2
                 aligned = -a_n >= alignment * np.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
                 measure[t, k] = -a_n if aligned else zero      # np.where(aligned, -a_n, 0.0)
-        # the maximum over the trailing window [t - width + 1, t] (clamped at the first frame)
-        for t in range(T):
-            for k in range(K):
-                if start[t, k]:
-                    best = measure[t, k]
-                    for s in range(max(0, t - width + 1), t):
-                        if measure[s, k] > best:
-                            best = measure[s, k]
-                    start[t, k] = best > limit
+        _impact_within(start, measure, width, limit)
     return start, v_t
 
 
@@ -105,13 +116,8 @@ def _posed_onsets(vel_pose, acc_pose, local, nrm, limit, width, still_n, still_t
     for t in range(T):
         _posed(vel_pose, local, t, row)
         for k in range(K):
-            v0, v1, v2 = row[0, k], row[1, k], row[2, k]
-            n0, n1, n2 = nrm[t, 0, k], nrm[t, 1, k], nrm[t, 2, k]
-            v_n = (v0 * n0 + v1 * n1) + v2 * n2
-            t0, t1, t2 = v0 - v_n * n0, v1 - v_n * n1, v2 - v_n * n2
-            speed = np.sqrt((t0 * t0 + t1 * t1) + t2 * t2)
-            v_t[t, k] = speed
-            start[t, k] = (abs(v_n) < still_n) & (speed < still_t)
+            v_t[t, k], start[t, k] = _still(row[0, k], row[1, k], row[2, k], nrm[t, 0, k], nrm[t, 1, k],
+                                            nrm[t, 2, k], still_n, still_t)
         _posed(acc_pose, local, t, row)
         for k in range(K):
             a0, a1, a2 = row[0, k], row[1, k], row[2, k]
@@ -119,14 +125,7 @@ def _posed_onsets(vel_pose, acc_pose, local, nrm, limit, width, still_n, still_t
             a_n = (a0 * n0 + a1 * n1) + a2 * n2
             aligned = -a_n >= alignment * np.sqrt((a0 * a0 + a1 * a1) + a2 * a2)
             measure[t, k] = -a_n if aligned else zero
-    for t in range(T):
-        for k in range(K):
-            if start[t, k]:
-                best = measure[t, k]
-                for s in range(max(0, t - width + 1), t):
-                    if measure[s, k] > best:
-                        best = measure[s, k]
-                start[t, k] = best > limit
+    _impact_within(start, measure, width, limit)
     return start, v_t
 
 
