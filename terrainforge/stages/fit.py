@@ -55,10 +55,14 @@ class FitParams:
     seat_links: tuple = links_param(SEAT_LINKS, "links that sit; a horizontal support touched only by them "
                               "must be touched by both sides' hips or thighs (else a raised leg "
                               "pausing, or a post under the pelvis)")
-    pelvis_links: tuple = links_param(PELVIS, "links that sit on a seat's top: where they touched a support, ...")
-    thigh_links: tuple = links_param(THIGHS, "... the contacts of these do not set its top (a seated thigh "
-                               "slopes down past the seat's front edge towards a knee lower than the hip)")
-    pelvis_min: int = param(3, "least contacts of the pelvis links for that", ge=1)
+    pelvis_links: tuple = links_param(PELVIS, "links that sit on a seat's top: where at least pelvis_min "
+                                      "of their contacts are in a support, its top is set without "
+                                      "the thigh_links")
+    thigh_links: tuple = links_param(THIGHS, "links left out of the top of a support the pelvis sat on (a "
+                                     "seated thigh slopes down past the seat's front edge towards a "
+                                     "knee lower than the hip)")
+    pelvis_min: int = param(3, "least contacts of the pelvis_links in a support for them alone to set its "
+                            "top (a few stray hip contacts on a tread do not)", ge=1)
     min_points: int = param(6, "smallest part a split may leave", ge=1)
     merge_gap: float = param(0.02, "grown boxes at one height whose footprints come this close may "
                              "merge", unit="m", ge=0)
