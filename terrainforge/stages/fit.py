@@ -61,8 +61,8 @@ class FitParams:
     thigh_links: tuple = links_param(THIGHS, "links left out of the top of a support the pelvis sat on (a "
                                      "seated thigh slopes down past the seat's front edge towards a "
                                      "knee lower than the hip)")
-    pelvis_min: int = param(3, "least contacts of the pelvis_links in a support for them alone to set its "
-                            "top (a few stray hip contacts on a tread do not)", ge=1)
+    pelvis_min: int = param(3, "least contacts of the pelvis_links in a support for its top to be set "
+                            "without the thigh_links (a few stray hip contacts do not make a seat)", ge=1)
     min_points: int = param(6, "smallest part a split may leave", ge=1)
     merge_gap: float = param(0.02, "grown boxes at one height whose footprints come this close may "
                              "merge", unit="m", ge=0)
