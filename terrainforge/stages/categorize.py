@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from terrainforge.links import FEET, SEAT_LINKS, SUPPORT_LINKS, TORSO
+from terrainforge.links import FEET, SEAT_LINKS, SUPPORT_LINKS, TORSO, in_group
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts
 
@@ -39,7 +39,7 @@ class CategorizeParams:
 
 def link_share(contacts: Contacts, members: np.ndarray, kinds: tuple[str, ...]) -> float:
     names = np.array(contacts.link_names)[contacts.link[members]]
-    return float(np.mean([any(n.endswith(k) for k in kinds) for n in names])) if len(names) else 0.0
+    return float(np.mean([in_group(n, kinds) for n in names])) if len(names) else 0.0
 
 
 def plan_gap(a: BoxFit, b: BoxFit) -> float:

@@ -265,7 +265,7 @@ def rest_points(replay: Replay, g: int, frames: np.ndarray, local: np.ndarray,
     frame range: one call serves all of a proxy's contact spans (their frames concatenated). The
     stage reads these points through `kernels.rest_means` (their means over spans, bit for bit,
     without holding them); this is the array program it is tested against."""
-    half = 0.5 * float(np.linalg.norm(replay.seg_b[0, g] - replay.seg_a[0, g]))
+    half = proxy_half(replay, g)
     radius = float(replay.radius[g])
     s = np.clip(local[:, 2], -half, half)
     cap = np.abs(local[:, 2]) > half + 1e-9
@@ -300,11 +300,12 @@ def pivot_speed(replay: Replay, geoms: list[int], params: ContactParams) -> np.n
     return np.where(low, np.linalg.norm(vel, axis=-1), np.inf).min(axis=1)
 
 
-def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dict[str, list[tuple[int, int]]]:
+def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> tuple[dict, dict]:
     """Stance spans (first, last frame) of each foot link, by link name: the point the foot rolls on
     stays slow (stance_speed) for stance_min_duration while the foot drifts at most stance_drift,
     and the foot stepped (moved min_step relative to the other foot since its previous stance);
-    a foot's first stance needs no step (the robot stands on something from the start)."""
+    a foot's first stance needs no step (the robot stands on something from the start). Also, by
+    link name, the (n,) median sole height over each of those stances."""
     feet = [n for n in replay.link_names if in_group(n, FEET)]
     fps = replay.fps
     centres = {f: replay.geom_pos[:, foot_geoms(replay, f)].mean(axis=1) for f in feet}
@@ -312,6 +313,7 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
     machine = dataclasses.replace(params, max_displacement=params.stance_drift,
                                   slide_speed=params.stance_speed)
     out: dict[str, list[tuple[int, int]]] = {}
+    out_levels: dict[str, np.ndarray] = {}
     for f in feet:
         speed = pivot_speed(replay, foot_geoms(replay, f), params)
         still = close_gaps(speed < params.stance_speed, int(round(params.stance_gap * fps)))
@@ -320,11 +322,11 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
         others = [o for o in feet if o != f]
         rel = centres[f] - (centres[others[0]] if others else 0.0)
         sole = sole_height(replay, foot_geoms(replay, f))
-        accepted, prev_end, prev_ok, prev_level = [], None, False, np.nan
+        accepted, accepted_levels, prev_end, prev_ok, prev_level = [], [], None, False, np.nan
         firsts, lasts = run_state_machine(smooth, still[:, None], speed, machine)[1:]
-        levels = span_medians(sole, firsts, lasts).tolist()
+        levels = span_medians(sole, firsts, lasts)
         pelvis = span_medians(replay.root_pos[:, 2] - sole, firsts, lasts).tolist()
-        for a, b, level, height in zip(firsts.tolist(), lasts.tolist(), levels, pelvis):
+        for a, b, level, height in zip(firsts.tolist(), lasts.tolist(), levels.tolist(), pelvis):
             if prev_end is None:
                 ok = True                       # the foot's first stance
             elif prev_ok and a <= prev_end + 1 and abs(level - prev_level) <= params.sole_band:
@@ -334,9 +336,11 @@ def foot_stances(replay: Replay, params: ContactParams = ContactParams()) -> dic
             carried = height >= params.stance_pelvis
             if ok and carried and b - a + 1 >= shortest:
                 accepted.append((a, b))
+                accepted_levels.append(level)
             prev_end, prev_ok, prev_level = b, ok, level
         out[f] = accepted
-    return out
+        out_levels[f] = np.array(accepted_levels, levels.dtype)
+    return out, out_levels
 
 
 def stance_groups(spans, samples: int, pairs: int) -> list[list[tuple[int, int]]]:
@@ -462,22 +466,15 @@ class ClipEvidence:
     def of(cls, replay: Replay, params: ContactParams) -> "ClipEvidence":
         names = replay.link_names
         carrier_of = carrier_geoms(replay, params)
-        stances = foot_stances(replay, params)
+        stances, levels = foot_stances(replay, params)
         _, root_vel, root_acc = kinematics(replay.root_pos[:, None, :], replay.fps, params)
         return cls(lowest=replay.samples_at(0)[:, 2].min(), root_vel=root_vel, root_acc=root_acc,
-                   carried_link=np.array([any(n.endswith(k) for k in params.carried_links) for n in names], bool),
-                   seat_link=np.array([any(n.endswith(k) for k in params.seat_links) for n in names], bool),
+                   carried_link=np.array([in_group(n, params.carried_links) for n in names], bool),
+                   seat_link=np.array([in_group(n, params.seat_links) for n in names], bool),
                    carrier_of=carrier_of,
                    carrier_pose={c: proxy_kinematics(replay, c, params)[0:3:2]
                                  for c in set(carrier_of.values()) if c >= 0},
-                   stances=stances, levels={f: stance_levels(sole_height(replay, foot_geoms(replay, f)), spans)
-                                            for f, spans in stances.items()})
-
-
-def stance_levels(sole: np.ndarray, spans) -> np.ndarray:
-    """(n,) median of the sole height (T,) over each stance (first, last frame)."""
-    first, last = (np.array(c, np.int64) for c in zip(*spans)) if len(spans) else (np.zeros(0, np.int64),) * 2
-    return span_medians(sole, first, last)
+                   stances=stances, levels=levels)
 
 
 def proxy_kinematics(replay: Replay, g: int, params: ContactParams) -> tuple[np.ndarray, ...]:
@@ -589,8 +586,8 @@ def plausible_supports(contacts: Contacts, params: ContactParams = ContactParams
     surface facing down (a ceiling) is an arm that stopped at the top of its swing (a strike, a
     pose, arms raised while lying), nothing in motion data holds a hand from above."""
     # per link name, then per contact
-    legs = np.array([any(n.endswith(k) for k in params.upward_links) for n in contacts.link_names], bool)
-    arms = np.array([any(n.endswith(k) for k in params.overhead_links) for n in contacts.link_names], bool)
+    legs = np.array([in_group(n, params.upward_links) for n in contacts.link_names], bool)
+    arms = np.array([in_group(n, params.overhead_links) for n in contacts.link_names], bool)
     legs, arms = legs[contacts.link], arms[contacts.link]
     support_z = -contacts.normal[:, 2]
     upward = support_z > params.upward_cos
