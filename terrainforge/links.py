@@ -4,6 +4,8 @@ Stages take these as parameter defaults and test a link name with `name.endswith
 
 from __future__ import annotations
 
+from terrainforge.paramspec import param
+
 FEET = ("foot",)
 PELVIS = ("pelvis", "hip")                     # sits on a seat's top, never reaches past its edge
 THIGHS = ("thigh",)                            # slope down past a seat's front edge
@@ -16,16 +18,14 @@ SUPPORT_LINKS = ("foot", "shin") + SEAT_LINKS + TORSO   # bear the body's weight
 
 # the contact links (`replay.CONTACT_LINKS` maps the G1's bodies onto these) and what a group may
 # name: a whole link name or the part after its side prefix
-CONTACT_LINK_NAMES = ("pelvis", "torso") + tuple(side + part for part in ("hip", "thigh", "shin", "foot",
-                                                                         "forearm", "hand")
-                                                 for side in ("left_", "right_"))
-GROUP_ITEMS = CONTACT_LINK_NAMES + ("hip", "thigh", "shin", "foot", "forearm", "hand")
+SIDED_PARTS = ("hip", "thigh", "shin", "foot", "forearm", "hand")
+CONTACT_LINK_NAMES = ("pelvis", "torso") + tuple(side + part for part in SIDED_PARTS for side in ("left_", "right_"))
+GROUP_ITEMS = CONTACT_LINK_NAMES + SIDED_PARTS
 
 
 def links_param(default: tuple[str, ...], doc: str):
     """A stage parameter naming link groups: each item a contact link name or a part after its side
     prefix (a typo in a config is refused on loading, not silently matched by no link)."""
-    from terrainforge.paramspec import param
     return param(default, doc, choices=GROUP_ITEMS)
 
 

@@ -57,8 +57,10 @@ def real_sets(folders) -> list[Path]:
     out, seen = [], set()
     for folder in folders:
         folder = Path(folder)
-        found = [folder] if (folder / "supports.json").is_file() else \
-            sorted(p.parent for p in folder.glob("*/supports.json")) if folder.is_dir() else []
+        if (folder / "supports.json").is_file():
+            found = [folder]
+        else:
+            found = sorted(p.parent for p in folder.glob("*/supports.json")) if folder.is_dir() else []
         for f in found:
             if f.resolve() not in seen:
                 seen.add(f.resolve())

@@ -221,23 +221,25 @@ def shrink_to_clear(caps: LocalCapsules, lo: np.ndarray, hi: np.ndarray, params:
             (h if side > 0 else l)[axis] -= side * (params.max_shrink - g)
         return l, h
 
-    for axis in (0, 1):
-        for side in (-1, 1):
-            face = ((axis, side),)
-            if not caps.clear(*pulled(face, 0.0)):
-                continue   # this face alone does not clear it; leave it
-            g = _search(lambda g: caps.clear(*pulled(face, g)), 0.0, params.max_shrink, params.iterations)
+    def spare(faces):
+        """How much of max_shrink pulling these faces in together leaves unused once it clears
+        the robot, or None when even the whole of it does not."""
+        if not caps.clear(*pulled(faces, 0.0)):
+            return None
+        return _search(lambda g: caps.clear(*pulled(faces, g)), 0.0, params.max_shrink, params.iterations)
+
+    for face in (((axis, side),) for axis in (0, 1) for side in (-1, 1)):
+        g = spare(face)
+        if g is not None:       # else this face alone does not clear it; leave it
             lo, hi = pulled(face, g)
     if caps.clear(lo, hi):
         return lo, hi
-    best = None
-    for corner in (((0, sx), (1, sy)) for sx in (-1, 1) for sy in (-1, 1)):
-        if not caps.clear(*pulled(corner, 0.0)):
-            continue
-        g = _search(lambda g: caps.clear(*pulled(corner, g)), 0.0, params.max_shrink, params.iterations)
-        if best is None or g > best[0]:
-            best = (g, corner)
-    return pulled(best[1], best[0]) if best is not None else (lo, hi)
+    corners = [((0, sx), (1, sy)) for sx in (-1, 1) for sy in (-1, 1)]
+    spares = [(g, corner) for corner in corners if (g := spare(corner)) is not None]
+    if not spares:
+        return lo, hi
+    g, corner = max(spares, key=lambda item: item[0])
+    return pulled(corner, g)
 
 
 def prune_to_clear(fit: BoxFit, caps: LocalCapsules, contacts: Contacts, lo: np.ndarray,

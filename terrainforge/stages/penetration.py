@@ -122,9 +122,9 @@ def filter_penetrating(contacts: Contacts, replay: Replay, floor_z: float,
     if len(contacts) == 0:
         return contacts
     padding = int(round(params.span_padding * replay.fps))
+    landing = int(round(params.landing_window * replay.fps))
     bad = np.zeros(len(contacts), bool)
     for volume in RobotVolume.blocks(replay, contacts.link_names, VOLUME_FRAMES):
-        bad |= point_inside_robot(volume, contacts, params.margin, padding,
-                                  int(round(params.landing_window * replay.fps)), params.landing_margin)
+        bad |= point_inside_robot(volume, contacts, params.margin, padding, landing, params.landing_margin)
         bad |= probe_inside_robot(volume, contacts, floor_z, params)
     return contacts.subset(~bad)

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_filter
 
-from terrainforge.links import FEET, SEAT_LINKS, in_group, links_param
+from terrainforge.links import FEET, SEAT_LINKS, TORSO, in_group, links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import Contacts, Replay, close_gaps
 
@@ -89,7 +89,7 @@ class SeatedParams:
     feet: tuple = links_param(FEET, "links whose proxies make the support hull and whose contacts a "
                         "seated body does not load")
     seat_links: tuple = links_param(SEAT_LINKS, "links a body sits on")
-    torso: tuple = links_param(("torso",), "links of the trunk")
+    torso: tuple = links_param(TORSO, "links of the trunk")
 
 
 # ------------------------------------------------------------------------------------ posture

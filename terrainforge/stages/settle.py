@@ -95,10 +95,11 @@ def face_moves(points: np.ndarray, clearance: np.ndarray, lo: np.ndarray, hi: np
     (P,) away from the box [lo, hi]: beyond the face's plane by as much as the point's offsets
     outside the other faces leave to make up (the whole clearance over the face, less near an edge
     or a corner, where the distance to the box is to that edge or corner)."""
-    outside = np.maximum(np.maximum(lo - points, points - hi), 0.0)          # (P, 3)
+    outside = np.maximum(np.maximum(lo - points, points - hi), 0.0) ** 2     # (P, 3) squared
+    total = outside.sum(axis=1)
     moves = np.empty((len(points), len(FACES)))
     for j, (axis, side) in enumerate(FACES):
-        lateral = (outside ** 2).sum(axis=1) - outside[:, axis] ** 2
+        lateral = total - outside[:, axis]
         beyond = np.sqrt(np.maximum(clearance ** 2 - lateral, 0.0))
         moves[:, j] = (hi[axis] - points[:, axis] + beyond) if side > 0 else \
                       (points[:, axis] + beyond - lo[axis])
