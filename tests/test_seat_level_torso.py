@@ -109,3 +109,32 @@ def test_a_tread_both_feet_stood_on_has_its_axis_0_along_the_travel(wide):
     (box,) = fit_boxes(c, np.zeros(len(c), int), 0.0, FitParams(), travel)
     assert box.crossed
     assert abs(box.rotation[0, 0]) == pytest.approx(1.0, abs=1e-6)
+
+
+def test_a_seat_grows_by_the_tracking_error_a_bench_lain_on_by_max_growth(g1_model):
+    # the robot hops in place at the origin; the contact patches lie 1 m away, clear of it
+    from constructed import hop_onto
+    from terrainforge.stages.evidence import RobotVolume
+    from terrainforge.stages.expand import ExpandParams, expand_box
+    volume = RobotVolume.from_replay(replay(hop_onto(0.0, distance=0.0), g1_model), LINKS)
+    seat = [(link, (1.0 + x, y, 0.45)) for link in ("pelvis", "left_hip", "right_hip")
+            for x in np.linspace(-0.1, 0.1, 5) for y in np.linspace(-0.12, 0.12, 5)]
+    params = ExpandParams(seat_growth=0.1, max_growth=0.2)
+
+    def grown(points):
+        c = contacts(points)
+        fit = fit_boxes(c, np.zeros(len(c), int), 0.0, FitParams(padding=0.0))[0]
+        box = expand_box(fit, volume, c, 0.0, params)
+        return fit, 2 * box.half_size[:2] - 2 * fit.half_size[:2]
+
+    fit, growth = grown(seat)
+    assert fit.seat
+    assert growth == pytest.approx([0.2, 0.2], abs=1e-3)        # 0.1 m on every side
+    # the same patch with a torso lying on it is a bench: it grows by max_growth
+    fit, growth = grown(seat + [("torso", (1.0 + x, 0.0, 0.45)) for x in (0.2, 0.25, 0.3)])
+    assert not fit.seat
+    assert growth == pytest.approx([0.4, 0.4], abs=1e-3)
+    # a few hip contacts among feet do not make a seat
+    feet = [("left_foot", (1.0 + x, y, 0.45)) for x in np.linspace(-0.1, 0.1, 5) for y in (-0.1, 0.1)]
+    fit, growth = grown(feet + seat[:2])
+    assert not fit.seat

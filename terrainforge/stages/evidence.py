@@ -176,6 +176,7 @@ class BoxFit:
     members: np.ndarray      # indices into the contacts
     horizontal: bool
     crossed: bool = False    # stood on by the feet alone and aligned with the travel (axis 0)
+    seat: bool = False       # horizontal, and a seated pelvis made its contacts
     lowered: float = 0.0     # how far (m) expansion brought the top down below its contacts
 
 

@@ -29,6 +29,10 @@ class ExpandParams:
                                   "feet alone stood on: where its soles stop is the best evidence of "
                                   "its depth, and beyond lie the neighbouring treads' nose and riser",
                                   unit="m", ge=0)
+    seat_growth: float = param(0.1, "furthest a side face of a seat (BoxFit.seat) moves out: the "
+                               "tracker's error on terrain (the report's 93 mm MPKPE) and no more; a "
+                               "sitter's hips cover most of a stool or chair seat (0.3-0.5 m), so "
+                               "max_growth would make it wider than most seats", unit="m", ge=0)
     iterations: int = param(10, "binary-search steps of each face's growth", ge=1, le=64)
     tolerance: float = param(0.01, "depth by which the robot may touch the box its contacts imply",
                              unit="m", ge=0)
@@ -360,7 +364,8 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
                 margin = np.full(3, params.obstacle_margin)
                 margin[axis] = 0.0
                 return g <= 0 or caps.clear(l, h, strict=True, margin=margin)
-            reach = params.crossed_growth if fit.crossed and axis == 0 else params.max_growth
+            reach = (params.crossed_growth if fit.crossed and axis == 0 else
+                     params.seat_growth if fit.seat else params.max_growth)
             if axis == 0:
                 reach = min(reach, max(0.0, edges[1] - hi[0] if side > 0 else lo[0] - edges[0]))
             g = _search(grown_clear, 0.0, reach, params.iterations)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from terrainforge.geometry import min_area_rectangle
-from terrainforge.links import FEET, PELVIS, SEAT_LINKS, THIGHS, in_group, links_param
+from terrainforge.links import FEET, PELVIS, SEAT_LINKS, THIGHS, TORSO, in_group, links_param
 from terrainforge.paramspec import param
 from terrainforge.stages.evidence import BoxFit, Contacts
 
@@ -63,6 +63,8 @@ class FitParams:
                                      "knee lower than the hip)")
     pelvis_min: int = param(3, "least contacts of the pelvis_links in a support for its top to be set "
                             "without the thigh_links (a few stray hip contacts do not make a seat)", ge=1)
+    lying_links: tuple = links_param(TORSO, "links that lie on a support: one they touched is a bench or a "
+                                     "bed the body lay on, not a seat (BoxFit.seat)")
     min_points: int = param(6, "smallest part a split may leave", ge=1)
     merge_gap: float = param(0.02, "grown boxes at one height whose footprints come this close may "
                              "merge", unit="m", ge=0)
@@ -167,12 +169,23 @@ def travel_angle(contacts: Contacts, members: np.ndarray, travel: Travel | None,
     return float(np.arctan2(step[1], step[0]))
 
 
+def sat_on(contacts: Contacts, members: np.ndarray, params: FitParams) -> bool:
+    """Whether a seated pelvis made the contacts `members`: at least `pelvis_min` of the pelvis's."""
+    return sum(in_group(contacts.link_names[k], params.pelvis_links)
+               for k in contacts.link[members]) >= params.pelvis_min
+
+
+def is_seat(contacts: Contacts, members: np.ndarray, params: FitParams) -> bool:
+    """A seat: sat on (`sat_on`) and not lain on (no contact of the `lying_links`)."""
+    names = {contacts.link_names[k] for k in np.unique(contacts.link[members])}
+    return sat_on(contacts, members, params) and not any(in_group(n, params.lying_links) for n in names)
+
+
 def support_level(contacts: Contacts, members: np.ndarray, z: np.ndarray, params: FitParams) -> float:
     """The top of a horizontal cluster from its contacts' rest heights `z` (M,): their lowest level,
     leaving out the thighs where a seated pelvis touched it."""
-    names = [contacts.link_names[k] for k in contacts.link[members]]
-    pelvis = np.array([in_group(n, params.pelvis_links) for n in names], bool)
-    if pelvis.sum() >= params.pelvis_min:
+    if sat_on(contacts, members, params):
+        names = [contacts.link_names[k] for k in contacts.link[members]]
         keep = ~np.array([in_group(n, params.thigh_links) for n in names], bool)
         return lowest_level(z[keep], params.level_band, params.level_percentile)
     return lowest_level(z, params.level_band, params.level_percentile)
@@ -230,7 +243,8 @@ def fit_cluster(contacts: Contacts, members: np.ndarray, floor_z: float,
         center = origin + rotation @ centre_local
         half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, thickness / 2])
     return [BoxFit(center=center, half_size=half, rotation=rotation, members=members, horizontal=bool(horizontal),
-                   crossed=bool(horizontal and heading is not None))]
+                   crossed=bool(horizontal and heading is not None),
+                   seat=bool(horizontal and is_seat(contacts, members, params)))]
 
 
 def one_sided_seat(fit: BoxFit, contacts: Contacts, params: FitParams) -> bool:

@@ -107,6 +107,23 @@ class StepUpBoxParams:
                    steps_across=int(rng.integers(0, 2)))
 
 
+@dataclass(frozen=True)
+class StepUpStoolParams(StepUpBoxParams):
+    """`step_up_box` onto a stool: a top of 0.36-0.45 m by 0.38-0.48 m (step stools, bar and
+    kitchen stools), 0.15-0.30 m high, stood on with both feet until the clip ends. Feet cover most
+    of such a top, so a box grown far past them lies mostly beside the stool."""
+
+    depth: float = 0.4
+    width: float = 0.42
+    steps_across: int = 0
+
+    @classmethod
+    def sample(cls, rng) -> "StepUpStoolParams":
+        rng = _rng(rng)
+        return cls(height=float(rng.uniform(0.15, 0.30)), depth=float(rng.uniform(0.36, 0.45)),
+                   width=float(rng.uniform(0.38, 0.48)), distance=float(rng.uniform(0.5, 0.8)))
+
+
 def step_up_box(params: StepUpBoxParams | None = None, rng=None) -> tuple[np.ndarray, Terrain]:
     p = params or StepUpBoxParams()
     rng = _rng(rng)
@@ -371,6 +388,7 @@ def transform_clip(qpos: np.ndarray, terrain: Terrain, yaw: float = 0.0, offset=
 
 FAMILIES: dict[str, tuple[Callable, type]] = {
     "step_up_box": (step_up_box, StepUpBoxParams),
+    "step_up_stool": (step_up_box, StepUpStoolParams),
     "climb_stairs": (climb_stairs, ClimbStairsParams),
     "sit_on_seat": (sit_on_seat, SitOnSeatParams),
 }
