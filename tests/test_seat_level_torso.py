@@ -119,7 +119,7 @@ def test_a_seat_grows_by_the_tracking_error_a_bench_lain_on_by_max_growth(g1_mod
     volume = RobotVolume.from_replay(replay(hop_onto(0.0, distance=0.0), g1_model), LINKS)
     seat = [(link, (1.0 + x, y, 0.45)) for link in ("pelvis", "left_hip", "right_hip")
             for x in np.linspace(-0.1, 0.1, 5) for y in np.linspace(-0.12, 0.12, 5)]
-    params = ExpandParams(seat_growth=0.1, max_growth=0.2)
+    params = ExpandParams(side_growth=0.1, max_growth=0.2)
 
     def grown(points):
         c = contacts(points)
@@ -138,3 +138,20 @@ def test_a_seat_grows_by_the_tracking_error_a_bench_lain_on_by_max_growth(g1_mod
     feet = [("left_foot", (1.0 + x, y, 0.45)) for x in np.linspace(-0.1, 0.1, 5) for y in (-0.1, 0.1)]
     fit, growth = grown(feet + seat[:2])
     assert not fit.seat
+
+
+@pytest.mark.parametrize("index", [0, 1])
+def test_a_stool_stood_on_until_the_clip_ends_is_found_with_most_of_its_box_on_it(g1_model, index):
+    # a 0.40 x 0.46 m (0.44 x 0.45 m) stool top: with 0.2 m of growth on its sides the tread box
+    # was 0.72 m wide and less than half of it lay on the stool (share 0.46 / 0.52)
+    from terrainforge.bench.real import score_clip
+    from terrainforge.bench.run import generate_instance, scene_seed
+    from terrainforge.bench.scenes import families, truth_supports
+    from terrainforge.pipeline import annotate_motion
+    motion, terrain, _ = generate_instance(families()["step_up_stool"], "step_up_stool",
+                                           scene_seed(0, "step_up_stool", index))
+    annotation = annotate_motion(motion, g1_model)
+    score = score_clip(annotation.primitives, annotation.floor_z, truth_supports(terrain), True)
+    assert score["found2"] == 1 and score["spurious"] == 0
+    top = next(p for p in annotation.primitives if p.category != "none")
+    assert 2 * top.half_size[1] <= 0.32 + 2 * 0.1 + 0.02      # the two feet's patch + side_growth

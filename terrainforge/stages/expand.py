@@ -29,10 +29,11 @@ class ExpandParams:
                                   "feet alone stood on: where its soles stop is the best evidence of "
                                   "its depth, and beyond lie the neighbouring treads' nose and riser",
                                   unit="m", ge=0)
-    seat_growth: float = param(0.1, "furthest a side face of a seat (BoxFit.seat) moves out: the "
-                               "tracker's error on terrain (the report's 93 mm MPKPE) and no more; a "
-                               "sitter's hips cover most of a stool or chair seat (0.3-0.5 m), so "
-                               "max_growth would make it wider than most seats", unit="m", ge=0)
+    side_growth: float = param(0.1, "furthest the faces of a seat (BoxFit.seat) and the sides of a tread "
+                               "(BoxFit.crossed, its faces along the travel) move out: nothing but the "
+                               "tracker's error (the report's 93 mm Terrain MPKPE) asks for more there; a "
+                               "sitter's hips and a stance's two feet cover most of a chair seat or a "
+                               "stool (0.3-0.5 m), which max_growth made 0.7 m wide", unit="m", ge=0)
     iterations: int = param(10, "binary-search steps of each face's growth", ge=1, le=64)
     tolerance: float = param(0.01, "depth by which the robot may touch the box its contacts imply",
                              unit="m", ge=0)
@@ -365,7 +366,7 @@ def expand_box(fit: BoxFit, volume: RobotVolume, contacts: Contacts, floor_z: fl
                 margin[axis] = 0.0
                 return g <= 0 or caps.clear(l, h, strict=True, margin=margin)
             reach = (params.crossed_growth if fit.crossed and axis == 0 else
-                     params.seat_growth if fit.seat else params.max_growth)
+                     params.side_growth if fit.seat or fit.crossed else params.max_growth)
             if axis == 0:
                 reach = min(reach, max(0.0, edges[1] - hi[0] if side > 0 else lo[0] - edges[0]))
             g = _search(grown_clear, 0.0, reach, params.iterations)
