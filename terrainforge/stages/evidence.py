@@ -176,7 +176,7 @@ class BoxFit:
     members: np.ndarray      # indices into the contacts
     horizontal: bool
     crossed: bool = False    # stood on by the feet alone and aligned with the travel (axis 0)
-    seat: bool = False       # horizontal, and a seated pelvis made its contacts
+    seat: bool = False       # horizontal, sat on by the pelvis and not lain on (fit.is_seat)
     lowered: float = 0.0     # how far (m) expansion brought the top down below its contacts
 
 
