@@ -49,17 +49,26 @@ class FramePoses:
                                          or isinstance(geoms, slice)):
             raise IndexError("FramePoses: frames and geoms cannot both be index arrays")
         distinct, inverse = np.unique(wanted, return_inverse=True)
+        inverse = inverse.reshape(-1)
         if all(int(g) in self.held for g in distinct):
-            values = np.stack([self.held[int(g)][self.part][frame_index] for g in distinct], axis=1)
+            # held poses: a frame slice reads them as views, a single geom needs no stacking;
+            # `fresh` says whether `values` is already a copy (never hand out the held arrays)
+            rows = frames if isinstance(frames, slice) else frame_index
+            parts = [self.held[int(g)][self.part][rows] for g in distinct]
+            fresh = not isinstance(rows, slice)
+            values = parts[0][:, None] if len(parts) == 1 else np.stack(parts, axis=1)
+            fresh |= len(parts) > 1
         else:
-            values = self.compute(frame_index, distinct)[self.part]
-        values = values[:, inverse.reshape(-1)]                         # (F, k, ...)
+            values, fresh = self.compute(frame_index, distinct)[self.part], True
+        if len(inverse) != len(distinct) or (inverse != np.arange(len(distinct))).any():
+            values, fresh = values[:, inverse], True                   # (F, k, ...)
         if one_geom:
             values = values[:, 0]
         if one_frame:
             values = values[0]
         values = values[(slice(None),) * (2 - one_geom - one_frame) + tail] if tail else values
-        return np.ascontiguousarray(values)     # as numpy's advanced indexing gives it
+        # as numpy's advanced indexing gives it: a C-contiguous array of its own
+        return np.ascontiguousarray(values) if fresh else np.array(values, order="C")
 
 
 @dataclass(frozen=True)
@@ -98,7 +107,9 @@ class Replay:
         if len(geoms) == 0:
             return self
         pos, rot = self.geom_pos.compute(np.arange(self.num_frames), geoms)
-        held = {int(g): (pos[:, i], rot[:, i]) for i, g in enumerate(geoms)}
+        # (contiguous per geom where compute lays its arrays out geom-major, as GeomKinematics does)
+        held = {int(g): (np.ascontiguousarray(pos[:, i]), np.ascontiguousarray(rot[:, i]))
+                for i, g in enumerate(geoms)}
         return replace(self, geom_pos=FramePoses(self.geom_pos.compute, self.geom_pos.shape, 0, held),
                        geom_rot=FramePoses(self.geom_rot.compute, self.geom_rot.shape, 1, held))
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from terrainforge.kinematics import kinematics
 from terrainforge.motion import Motion
 from terrainforge.links import links_param
 from terrainforge.paramspec import param
@@ -32,7 +33,7 @@ CONTACT_LINKS: dict[str, str] = {
     "left_wrist_yaw_link": "left_hand", "right_wrist_yaw_link": "right_hand",
 }
 NON_CONTACT_GEOMS = {"head_collision"}
-# frames replayed into one block of MjData copies (every geom and body: about 10 KB a frame)
+# frames replayed at a time (the collision geoms' poses of a block: about 3.4 KB a frame)
 REPLAY_BLOCK = 1024
 # The G1's foot proxies are a 2 cm sole plate; the real foot rises ~6 cm above the sole. These extra
 # capsules (body frame: end, end, radius) fill that volume for the penetration tests only.
@@ -156,41 +157,16 @@ def _outside(model, data, h, world: np.ndarray) -> np.ndarray:
 class GeomKinematics:
     """The collision geoms' world poses at any frames of a motion, by replaying those frames: what
     `Replay.geom_pos` and `geom_rot` read (`FramePoses`), so that a replay holds no (T, G) poses.
-    mj_kinematics is deterministic: the same frame gives the same poses bit for bit."""
+    Forward kinematics is deterministic: the same frame gives the same poses bit for bit."""
 
     def __init__(self, model: mujoco.MjModel, qpos: np.ndarray, geoms: np.ndarray):
-        self.model, self.qpos, self.geoms = model, qpos, geoms
+        self.model, self.qpos, self.geoms = model, np.ascontiguousarray(qpos, np.float64), geoms
 
     def __call__(self, frames: np.ndarray, geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """((F, k, 3), (F, k, 3, 3)) poses of collision geoms `geoms` (indices into self.geoms) at
         the frames (F,)."""
-        model, cols = self.model, self.geoms[geoms]
-        pos, rot = np.empty((len(frames), len(cols), 3)), np.empty((len(frames), len(cols), 9))
-        for start, block, geom_xpos, geom_xmat, _, _ in _kinematic_blocks(model, self.qpos, frames, False):
-            n = len(block)
-            pos[start:start + n], rot[start:start + n] = geom_xpos[:n, cols], geom_xmat[:n, cols]
-        return pos, rot.reshape(len(frames), len(cols), 3, 3)
-
-
-def _kinematic_blocks(model: mujoco.MjModel, qpos: np.ndarray, frames, bodies: bool = True):
-    """(start, frames, geom_xpos, geom_xmat, xpos, xmat) per block of REPLAY_BLOCK frames: MjData's
-    arrays copied for each frame of the block (its first len(frames) rows; the bodies' only with
-    `bodies`); the buffers are reused."""
-    data = mujoco.MjData(model)
-    frames = np.arange(len(qpos)) if frames is None else frames
-    block = max(1, min(len(frames), REPLAY_BLOCK))
-    geom_xpos, geom_xmat = np.empty((block, model.ngeom, 3)), np.empty((block, model.ngeom, 9))
-    xpos, xmat = np.empty((block, model.nbody, 3)), np.empty((block, model.nbody, 9))
-    q, kinematics = data.qpos, mujoco.mj_kinematics
-    for start in range(0, len(frames), block):
-        chunk = frames[start:start + block]
-        for t, row in enumerate(qpos[chunk]):
-            q[:] = row
-            kinematics(model, data)
-            geom_xpos[t], geom_xmat[t] = data.geom_xpos, data.geom_xmat
-            if bodies:
-                xpos[t], xmat[t] = data.xpos, data.xmat
-        yield start, chunk, geom_xpos, geom_xmat, xpos, xmat
+        pos, rot, _, _ = kinematics(self.model, self.qpos, frames, self.geoms[geoms])
+        return pos, rot.reshape(len(pos), -1, 3, 3)
 
 
 def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayParams()) -> Replay:
@@ -202,20 +178,21 @@ def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayP
     extra = [e for e in extra if e[0] >= 0]
     extra_body = np.array([e[0] for e in extra], int)
     T, G = motion.num_frames, len(geoms)
-    # One mj_kinematics call per frame (~3 us on the G1) is faster than forward kinematics
-    # vectorised over frames in numpy (3x slower, measured); whole-array copies out of MjData
-    # into a block of REPLAY_BLOCK frames, indexed once per block, keep the per-frame Python work
-    # to a minimum; only the segments are kept (the geoms' poses of a block are dropped with it)
+    # Forward kinematics over a block of frames in one compiled call (`terrainforge.kinematics`,
+    # bit-identical to mj_kinematics); only the segments are kept (the geoms' poses of a block
+    # are dropped with it)
     half = np.where(model.geom_type[geoms] == mujoco.mjtGeom.mjGEOM_CAPSULE, model.geom_size[geoms, 1], 0.0)
     ends_a = np.array([e[2][0] for e in extra]).reshape(-1, 3)
     ends_b = np.array([e[2][1] for e in extra]).reshape(-1, 3)
     seg_a, seg_b = np.empty((T, G + len(extra), 3)), np.empty((T, G + len(extra), 3))
-    for start, frames, geom_xpos, geom_xmat, xpos, xmat in _kinematic_blocks(model, motion.qpos, None):
-        n, rows = len(frames), slice(start, start + len(frames))
-        pos, rot = geom_xpos[:n, geoms], geom_xmat[:n, geoms].reshape(n, G, 3, 3)
-        axis = rot[:, :, :, 2] * half[None, :, None]
+    for start in range(0, T, REPLAY_BLOCK):
+        rows = slice(start, min(T, start + REPLAY_BLOCK))
+        pos, rot, body_pos, body_rot = kinematics(model, motion.qpos, np.arange(rows.start, rows.stop),
+                                                  geoms, extra_body)
+        n = len(pos)
+        axis = rot.reshape(n, G, 3, 3)[:, :, :, 2] * half[None, :, None]
         seg_a[rows, :G], seg_b[rows, :G] = pos - axis, pos + axis
-        body_pos, body_rot = xpos[:n, extra_body], xmat[:n, extra_body].reshape(n, -1, 3, 3)
+        body_rot = body_rot.reshape(n, -1, 3, 3)
         seg_a[rows, G:] = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_a)
         seg_b[rows, G:] = body_pos + np.einsum("tkij,kj->tki", body_rot, ends_b)
     names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in geoms]
