@@ -136,6 +136,7 @@ def main() -> None:
         print(f"long clip ({r['motion_s'] / 60:.1f} min): peak RSS {r['peak_rss_mb']:.0f} MB "
               f"(after imports and model {r['base_rss_mb']:.0f} MB), "
               f"{r['motion_s'] / (r['load_cpu'] + r['pipeline_cpu']):.1f}x real time")
+        stage_table([r], "long clip")
 
 
 def short_summary(rows: list[dict]) -> None:
@@ -148,12 +149,19 @@ def short_summary(rows: list[dict]) -> None:
     kin = sum(r["kinematics_cpu"] for r in rows)
     print(f"\nshort clips: {motion:.1f} s of motion in {cpu:.2f} CPU-s: {motion / cpu:.1f}x real time per core; "
           f"kinematics-only replay {motion / kin:.0f}x; end to end / kinematics = {kin / cpu:.4f}")
+    stage_table(rows, "short clips")
+
+
+def stage_table(rows: list[dict], title: str) -> None:
+    """CPU-s, share of end to end and x real time of every stage, summed over the rows."""
+    motion = sum(r["motion_s"] for r in rows)
+    cpu = sum(r["load_cpu"] + r["pipeline_cpu"] for r in rows)
     stages = collections.defaultdict(float)
     for r in rows:
         for k, v in r["stages"].items():
             stages[k] += v
     stages["load_motion"] = sum(r["load_cpu"] for r in rows)
-    print(f"\n{'stage (short clips)':34s} {'cpu s':>7s} {'share':>6s} {'x real time':>11s}")
+    print(f"\n{'stage (' + title + ')':34s} {'cpu s':>7s} {'share':>6s} {'x real time':>11s}")
     for k in sorted(stages, key=lambda k: -stages[k]):
         print(f"{k:34s} {stages[k]:7.2f} {stages[k] / cpu:6.1%} {motion / max(stages[k], 1e-9):11.0f}")
     sys.stdout.flush()
