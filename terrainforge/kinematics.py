@@ -1,27 +1,30 @@
 """Forward kinematics of a robot over many frames in one compiled call (numba).
 
 Why compiled: replay and every stage that reads the collision proxies' poses need them at every
-frame of a clip, and a Python loop of `mujoco.mj_kinematics` costs about 3 us of MuJoCo plus as
-much again of Python per frame (a few passes over a clip: 0.5 s of a 5-minute clip's 3.3 s);
-numpy vectorised over frames was measured 3x slower than that loop (a dozen (T, 4) temporaries
-per body). The kernel walks the body tree frame after frame, without temporaries.
+frame of a clip, and a Python loop of `mujoco.mj_kinematics` costs about 3 us of MuJoCo and as
+much again of Python per frame (on a 5-minute clip, five passes over its 15k frames: 0.5 CPU-s of
+the 3.3 s of replay and contact detection); forward kinematics vectorised over frames in numpy
+was measured 3x slower than that loop. The kernel walks the body tree frame after frame, only the
+bodies that carry the geoms and bodies asked for (and their ancestors).
 
-It repeats MuJoCo's `mj_kinematics` (engine_core_smooth.c) operation for operation: the same
+It repeats MuJoCo 4.1's `mj_kinematics` (engine_core_smooth.c) operation for operation: the same
 products and sums in the same order (`mju_mulQuat`, `mju_rotVecQuat`, `mju_mulMatVec3`,
 `mju_quat2Mat`, `mju_axisAngle2Quat`, `mju_normalize4` and `mj_local2Global` as the engine
-computes them, without fused multiply-adds), so its poses are bit-identical to MuJoCo's;
-`tests/test_replay_kinematics.py` checks that against `mj_kinematics` on the G1 over random
-joint angles and real clips, so a MuJoCo that computes another way fails it instead of changing
-results silently. It covers what robot models for motion retargeting use: a free-joint root and
-hinge joints, bodies without joints, geoms in their body's frame or offset from it. Any other
-model (slide or ball joints, mocap bodies, geoms placed in the inertial frame, sleeping) is
-replayed with the `mj_kinematics` loop instead (`BodyTree.supports`).
+computes them, no fused multiply-adds), so its poses are bit-identical to MuJoCo's, signed zeros
+included. That is checked twice: `tests/test_replay_kinematics.py` against `mj_kinematics` on the
+G1 over random poses and real clips and on a model with every covered feature, and once per model
+at run time (`BodyTree.of`: 16 random poses), so that a MuJoCo that computes another way makes
+the replay fall back to the loop instead of changing results silently. The kernel covers what
+robot models for motion retargeting use: a free-joint root, hinge joints, bodies without joints,
+geoms in their body's frame or offset from it. Any other model (slide or ball joints, mocap
+bodies, geoms placed in the inertial frame, sleeping) is replayed with the `mj_kinematics` loop
+(`BodyTree.supported`, `BodyTree.why`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
@@ -78,7 +81,7 @@ class BodyTree:
                 kind[b] = _HINGES
         f64 = lambda a: np.ascontiguousarray(a, dtype=np.float64)      # noqa: E731
         i64 = lambda a: np.ascontiguousarray(a, dtype=np.int64)        # noqa: E731
-        return cls(parent=i64(model.body_parentid), kind=kind, jnt_start=i64(model.body_jntadr),
+        tree = cls(parent=i64(model.body_parentid), kind=kind, jnt_start=i64(model.body_jntadr),
                    jnt_count=i64(model.body_jntnum), body_pos=f64(model.body_pos),
                    body_quat=f64(model.body_quat), jnt_axis=f64(model.jnt_axis).reshape(-1, 3),
                    jnt_pos=f64(model.jnt_pos).reshape(-1, 3), jnt_qadr=i64(model.jnt_qposadr),
@@ -86,6 +89,29 @@ class BodyTree:
                    geom_pos=f64(model.geom_pos).reshape(-1, 3),
                    geom_quat=f64(model.geom_quat).reshape(-1, 4),
                    geom_same=i64(model.geom_sameframe), supported=not why, why=why)
+        if tree.supported and not _agrees(model, tree):
+            tree = replace(tree, supported=False, why="results that differ from this MuJoCo's mj_kinematics")
+        return tree
+
+
+def _agrees(model: mujoco.MjModel, tree: BodyTree, poses: int = 16) -> bool:
+    """Whether the kernel gives this MuJoCo's mj_kinematics poses bit for bit at random poses:
+    roots anywhere, unnormalised root quaternions, any joint angles, and the model's own pose."""
+    rng = np.random.default_rng(0)
+    qpos = np.tile(model.qpos0, (poses, 1))
+    for j in range(model.njnt):
+        a = model.jnt_qposadr[j]
+        if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
+            qpos[1:, a:a + 3] = rng.normal(size=(poses - 1, 3))
+            qpos[1:, a + 3:a + 7] = rng.normal(size=(poses - 1, 4))
+        else:
+            qpos[1:, a] = rng.uniform(-np.pi, np.pi, poses - 1)
+    geoms, bodies = np.arange(model.ngeom), np.arange(model.nbody)
+    got = [np.empty((n, poses, w)) for n, w in ((len(geoms), 3), (len(geoms), 9), (len(bodies), 3), (len(bodies), 9))]
+    want = [np.empty_like(a) for a in got]
+    _run(tree, qpos, np.arange(poses), geoms, bodies, *got)
+    loop_kinematics(model, qpos, np.arange(poses), geoms, bodies, *want)
+    return all(np.array_equal(a.view(np.int64), b.view(np.int64)) for a, b in zip(got, want))
 
 
 def _unsupported(model: mujoco.MjModel) -> str:
@@ -100,7 +126,8 @@ def _unsupported(model: mujoco.MjModel) -> str:
                 return f"a {mujoco.mjtJoint(t).name} joint"
     if model.nmocap:
         return "mocap bodies"
-    if model.opt.enableflags & mujoco.mjtEnableBit.mjENBL_SLEEP:
+    sleep = getattr(mujoco.mjtEnableBit, "mjENBL_SLEEP", None)
+    if sleep is not None and model.opt.enableflags & sleep:
         return "sleeping bodies"
     same = set(int(s) for s in model.geom_sameframe)
     if same - {_SAME_NONE, _SAME_BODY, _SAME_BODYROT}:
@@ -127,6 +154,7 @@ def kinematics(model: mujoco.MjModel, qpos: np.ndarray, frames: np.ndarray | Non
     (geom_xpos (F, g, 3), geom_xmat (F, g, 9), xpos (F, b, 3), xmat (F, b, 9)), float64, the
     values `mj_kinematics` writes into MjData bit for bit. Compiled for the models `BodyTree`
     supports, an `mj_kinematics` loop for the others."""
+    qpos = np.ascontiguousarray(qpos, np.float64)
     frames = np.arange(len(qpos)) if frames is None else np.asarray(frames, np.int64)
     if qpos.ndim != 2 or qpos.shape[1] != model.nq:
         raise ValueError(f"kinematics: qpos must be (T, {model.nq}), got {qpos.shape}")
@@ -140,14 +168,17 @@ def kinematics(model: mujoco.MjModel, qpos: np.ndarray, frames: np.ndarray | Non
     bpos, bmat = np.empty((len(bodies), F, 3)), np.empty((len(bodies), F, 9))
     tree = body_tree(model)
     if tree.supported:
-        _forward(np.ascontiguousarray(qpos, np.float64), frames, tree.parent, tree.kind,
-                 tree.jnt_start, tree.jnt_count, tree.body_pos, tree.body_quat, tree.jnt_axis,
-                 tree.jnt_pos, tree.jnt_qadr, tree.qpos0, tree.geom_body, tree.geom_pos,
-                 tree.geom_quat, tree.geom_same, tree.needed(geoms, bodies), geoms, bodies,
-                 gpos, gmat, bpos, bmat)
+        _run(tree, qpos, frames, geoms, bodies, gpos, gmat, bpos, bmat)
     else:
         loop_kinematics(model, qpos, frames, geoms, bodies, gpos, gmat, bpos, bmat)
     return gpos.transpose(1, 0, 2), gmat.transpose(1, 0, 2), bpos.transpose(1, 0, 2), bmat.transpose(1, 0, 2)
+
+
+def _run(tree: BodyTree, qpos, frames, geoms, bodies, gpos, gmat, bpos, bmat) -> None:
+    _forward(qpos, frames, tree.parent, tree.kind, tree.jnt_start, tree.jnt_count, tree.body_pos,
+             tree.body_quat, tree.jnt_axis, tree.jnt_pos, tree.jnt_qadr, tree.qpos0, tree.geom_body,
+             tree.geom_pos, tree.geom_quat, tree.geom_same, tree.needed(geoms, bodies), geoms, bodies,
+             gpos, gmat, bpos, bmat)
 
 
 def loop_kinematics(model, qpos, frames, geoms, bodies, gpos, gmat, bpos, bmat) -> None:

@@ -4,11 +4,14 @@ covers; models it does not cover fall back to the `mj_kinematics` loop."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import mujoco
 import numpy as np
 import pytest
 
-from terrainforge.kinematics import body_tree, kinematics
+from terrainforge import kinematics as kinematics_module
+from terrainforge.kinematics import BodyTree, body_tree, kinematics
 from terrainforge.loaders import load_motion
 from terrainforge.robot import load_robot
 from terrainforge.motion import Motion
@@ -164,6 +167,22 @@ def test_every_covered_feature_is_bit_identical():
     qpos = random_qpos(model, 300, seed=2)
     geoms, bodies = np.arange(model.ngeom), np.arange(model.nbody)
     assert_bitwise(kinematics(model, qpos, None, geoms, bodies), mj_poses(model, qpos, geoms, bodies))
+
+
+def test_a_kernel_that_differs_from_mujoco_by_one_bit_is_not_used(g1_collision, monkeypatch):
+    tree = BodyTree.of(g1_collision)
+    assert kinematics_module._agrees(g1_collision, tree)
+    nudged = tree.body_pos.copy()
+    nudged[5, 0] = np.nextafter(nudged[5, 0], 1.0)               # one ulp on one body's offset
+    assert not kinematics_module._agrees(g1_collision, replace(tree, body_pos=nudged))
+    # a MuJoCo that computes another way: the model is replayed by the mj_kinematics loop
+    monkeypatch.setattr(kinematics_module, "_agrees", lambda model, tree: False)
+    monkeypatch.setattr(kinematics_module, "_TREES", {})
+    fallback = body_tree(g1_collision)
+    assert not fallback.supported and "differ" in fallback.why
+    qpos = random_qpos(g1_collision, 20, seed=5)
+    geoms = np.arange(g1_collision.ngeom)
+    assert_bitwise(kinematics(g1_collision, qpos, None, geoms), mj_poses(g1_collision, qpos, geoms, np.zeros(0, int)))
 
 
 def test_uncovered_joints_fall_back_to_the_mj_kinematics_loop():
