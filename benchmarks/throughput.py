@@ -4,6 +4,7 @@ the peak memory of a short and a long clip.
 
     python benchmarks/throughput.py                        # the real clips + a 20-minute clip
     python benchmarks/throughput.py --long-minutes 5 --clips lafan1_g1/walk1_subject1.csv
+    python benchmarks/throughput.py --long-minutes 0 --warm  # without what a process pays once
 
 Every clip runs in a fresh process (`--one`), so its peak RSS is its own; the RSS after imports
 and model loading is printed beside it. Stages are the functions `terrainforge.pipeline` calls
@@ -56,8 +57,11 @@ def rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def one(path: str) -> dict:
-    """Annotate one clip in this process: CPU per stage, end to end, kinematics-only, peak RSS."""
+def one(path: str, warm: bool = False) -> dict:
+    """Annotate one clip in this process: CPU per stage, end to end, kinematics-only, peak RSS.
+    `warm`: annotate it once before measuring, so that what a process pays once (numba's runtime
+    and kernels loaded from their cache, the first box fit's imports) is not counted, as in a
+    worker that annotates many clips."""
     import mujoco
     from terrainforge.loaders import load_motion
     from terrainforge.pipeline import annotate_motion
@@ -69,6 +73,10 @@ def one(path: str) -> dict:
     except TypeError:
         model = load_robot()
     base = rss_mb()
+    if warm:
+        annotate_motion(load_motion(path), model)
+        seconds.clear()
+        calls.clear()
     start = time.process_time()
     motion = load_motion(path)
     load = time.process_time() - start
@@ -101,8 +109,8 @@ def long_clip(minutes: float, folder: Path) -> Path:
     return path
 
 
-def run_child(path: Path) -> dict:
-    out = subprocess.run([sys.executable, __file__, "--one", str(path), "--real", str(REAL)],
+def run_child(path: Path, warm: bool = False) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--one", str(path), "--real", str(REAL)] + ["--warm"] * warm,
                          capture_output=True, text=True,
                          env={**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"})
     if out.returncode != 0:
@@ -116,21 +124,23 @@ def main() -> None:
     parser.add_argument("--clips", nargs="*", help="real clips relative to the real folder (default: all)")
     parser.add_argument("--long-minutes", type=float, default=20.0, help="length of the long clip (0: none)")
     parser.add_argument("--real", type=Path, default=REAL, help="the real clips (default ../shared/data/motions)")
+    parser.add_argument("--warm", action="store_true", help="measure each clip's second annotation in its "
+                        "process (without what a process pays once: numba's runtime, cached kernels)")
     args = parser.parse_args()
     globals()["REAL"] = args.real.resolve()
     if args.one:
-        print(json.dumps(one(args.one)))
+        print(json.dumps(one(args.one, args.warm)))
         return
     if not REAL.is_dir():
         raise SystemExit(f"{REAL}: the real clips are needed")
     clips = [REAL / c for c in args.clips] if args.clips is not None else \
         sorted(p for p in REAL.rglob("*") if p.suffix in (".csv", ".npz", ".pkl"))
-    rows = [run_child(c) for c in clips]
+    rows = [run_child(c, args.warm) for c in clips]
     if rows:
         short_summary(rows)
     if args.long_minutes > 0:
         with tempfile.TemporaryDirectory() as tmp:
-            r = run_child(long_clip(args.long_minutes, Path(tmp)))
+            r = run_child(long_clip(args.long_minutes, Path(tmp)), args.warm)
         print()
         print_row(r)
         print(f"long clip ({r['motion_s'] / 60:.1f} min): peak RSS {r['peak_rss_mb']:.0f} MB "
