@@ -107,7 +107,8 @@ def _agrees(model: mujoco.MjModel, tree: BodyTree, poses: int = 16) -> bool:
         else:
             qpos[1:, a] = rng.uniform(-np.pi, np.pi, poses - 1)
     geoms, bodies = np.arange(model.ngeom), np.arange(model.nbody)
-    got = [np.empty((n, poses, w)) for n, w in ((len(geoms), 3), (len(geoms), 9), (len(bodies), 3), (len(bodies), 9))]
+    shapes = ((len(geoms), 3), (len(geoms), 9), (len(bodies), 3), (len(bodies), 9))
+    got = [np.empty((n, poses, w)) for n, w in shapes]
     want = [np.empty_like(a) for a in got]
     _run(tree, qpos, np.arange(poses), geoms, bodies, *got)
     loop_kinematics(model, qpos, np.arange(poses), geoms, bodies, *want)
@@ -149,8 +150,8 @@ def body_tree(model: mujoco.MjModel) -> BodyTree:
 
 
 def kinematics(model: mujoco.MjModel, qpos: np.ndarray, frames: np.ndarray | None,
-               geoms: np.ndarray, bodies: np.ndarray = np.zeros(0, int)):
-    """World poses at the frames (rows of qpos; None: all) of the given geoms and bodies:
+               geoms: np.ndarray, bodies: np.ndarray | None = None):
+    """World poses at the frames (rows of qpos; None: all) of the given geoms and bodies (none):
     (geom_xpos (F, g, 3), geom_xmat (F, g, 9), xpos (F, b, 3), xmat (F, b, 9)), float64, the
     values `mj_kinematics` writes into MjData bit for bit. Compiled for the models `BodyTree`
     supports, an `mj_kinematics` loop for the others."""
@@ -160,7 +161,11 @@ def kinematics(model: mujoco.MjModel, qpos: np.ndarray, frames: np.ndarray | Non
         raise ValueError(f"kinematics: qpos must be (T, {model.nq}), got {qpos.shape}")
     if len(frames) and not (frames.min() >= -len(qpos) and frames.max() < len(qpos)):
         raise IndexError(f"kinematics: frames outside the {len(qpos)} rows of qpos")
-    geoms, bodies = np.asarray(geoms, np.int64), np.asarray(bodies, np.int64)
+    geoms = np.asarray(geoms, np.int64)
+    bodies = np.zeros(0, np.int64) if bodies is None else np.asarray(bodies, np.int64)
+    for name, index, n in (("geoms", geoms, model.ngeom), ("bodies", bodies, model.nbody)):
+        if len(index) and not (index.min() >= 0 and index.max() < n):
+            raise IndexError(f"kinematics: {name} outside the model's {n}")
     F = len(frames)
     # laid out geom-major (one geom's frames contiguous, what a stage holding some geoms' poses
     # keeps), returned as (F, g, ...) views
@@ -318,7 +323,9 @@ def _forward(qpos, frames, parent, kind, jnt_start, jnt_count, body_pos, body_qu
                 gpos[k, f, 0], gpos[k, f, 1], gpos[k, f, 2] = xpos[b, 0], xpos[b, 1], xpos[b, 2]
             else:
                 p0, p1, p2 = _mul_mat_vec(xmat[b], geom_pos[g, 0], geom_pos[g, 1], geom_pos[g, 2])
-                gpos[k, f, 0], gpos[k, f, 1], gpos[k, f, 2] = p0 + xpos[b, 0], p1 + xpos[b, 1], p2 + xpos[b, 2]
+                gpos[k, f, 0] = p0 + xpos[b, 0]
+                gpos[k, f, 1] = p1 + xpos[b, 1]
+                gpos[k, f, 2] = p2 + xpos[b, 2]
             if same == _SAME_NONE:
                 r0, r1, r2, r3 = _mul_quat(xquat[b, 0], xquat[b, 1], xquat[b, 2], xquat[b, 3],
                                            geom_quat[g, 0], geom_quat[g, 1], geom_quat[g, 2], geom_quat[g, 3])

@@ -96,8 +96,8 @@ def random_qpos(model, n, seed=0):
     quaternions, joint angles far outside their limits, and exact zeros (the null rotation)."""
     rng = np.random.default_rng(seed)
     q = np.tile(model.qpos0, (n, 1))
-    free = [model.jnt_qposadr[j] for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
-    hinges = [model.jnt_qposadr[j] for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
+    of_type = lambda t: [model.jnt_qposadr[j] for j in range(model.njnt) if model.jnt_type[j] == t]  # noqa: E731
+    free, hinges = of_type(mujoco.mjtJoint.mjJNT_FREE), of_type(mujoco.mjtJoint.mjJNT_HINGE)
     for a in free:
         q[:, a:a + 3] = rng.normal(scale=2.0, size=(n, 3))
         q[:, a + 3:a + 7] = rng.normal(size=(n, 4)) * rng.choice([1e-3, 1.0, 30.0], size=(n, 1))
@@ -154,6 +154,10 @@ def test_frames_outside_the_clip_and_a_wrong_qpos_are_refused(g1_collision):
     qpos = random_qpos(g1_collision, 10)
     with pytest.raises(IndexError):
         kinematics(g1_collision, qpos, np.array([10]), np.arange(3))
+    with pytest.raises(IndexError):
+        kinematics(g1_collision, qpos, None, np.array([g1_collision.ngeom]))
+    with pytest.raises(IndexError):
+        kinematics(g1_collision, qpos, None, np.arange(3), np.array([-1]))
     with pytest.raises(ValueError):
         kinematics(g1_collision, qpos[:, :30], None, np.arange(3))
 
@@ -182,7 +186,8 @@ def test_a_kernel_that_differs_from_mujoco_by_one_bit_is_not_used(g1_collision, 
     assert not fallback.supported and "differ" in fallback.why
     qpos = random_qpos(g1_collision, 20, seed=5)
     geoms = np.arange(g1_collision.ngeom)
-    assert_bitwise(kinematics(g1_collision, qpos, None, geoms), mj_poses(g1_collision, qpos, geoms, np.zeros(0, int)))
+    assert_bitwise(kinematics(g1_collision, qpos, None, geoms),
+                   mj_poses(g1_collision, qpos, geoms, np.zeros(0, int)))
 
 
 def test_uncovered_joints_fall_back_to_the_mj_kinematics_loop():
@@ -226,7 +231,8 @@ def test_the_replay_segments_are_those_of_mj_kinematics(real_motions_dir, g1_col
     axis = rot.reshape(T, G, 3, 3)[:, :, :, 2] * half[None, :, None]
     assert np.array_equal(rep.seg_a[:, :G], pos - axis) and np.array_equal(rep.seg_b[:, :G], pos + axis)
     ends = np.array([spec[0] for specs in EXTRA_VOLUMES.values() for spec in specs])
-    assert np.array_equal(rep.seg_a[:, G:], body_pos + np.einsum("tkij,kj->tki", body_rot.reshape(T, -1, 3, 3), ends))
+    volume = body_pos + np.einsum("tkij,kj->tki", body_rot.reshape(T, -1, 3, 3), ends)
+    assert np.array_equal(rep.seg_a[:, G:], volume)
     assert np.array_equal(rep.geom_pos[:, 5], pos[:, 5])
     assert np.array_equal(rep.geom_rot[7], rot[7].reshape(G, 3, 3))
 
