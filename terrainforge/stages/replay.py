@@ -185,9 +185,10 @@ def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayP
     ends_a = np.array([e[2][0] for e in extra]).reshape(-1, 3)
     ends_b = np.array([e[2][1] for e in extra]).reshape(-1, 3)
     seg_a, seg_b = np.empty((T, G + len(extra), 3)), np.empty((T, G + len(extra), 3))
+    qpos = np.ascontiguousarray(motion.qpos, np.float64)      # what the kernel reads (no copy)
     for start in range(0, T, REPLAY_BLOCK):
         rows = slice(start, min(T, start + REPLAY_BLOCK))
-        pos, rot, body_pos, body_rot = kinematics(model, motion.qpos, np.arange(rows.start, rows.stop),
+        pos, rot, body_pos, body_rot = kinematics(model, qpos, np.arange(rows.start, rows.stop),
                                                   geoms, extra_body)
         n = len(pos)
         axis = rot.reshape(n, G, 3, 3)[:, :, :, 2] * half[None, :, None]
@@ -199,7 +200,7 @@ def replay(motion: Motion, model: mujoco.MjModel, params: ReplayParams = ReplayP
     bodies = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[g]) for g in geoms]
     links = [CONTACT_LINKS.get(b, "") if n not in NON_CONTACT_GEOMS else "" for b, n in zip(bodies, names)]
     link_names, s_geom, s_link, s_pos, s_nrm = cached_samples(model, params)
-    poses = GeomKinematics(model, motion.qpos, geoms)
+    poses = GeomKinematics(model, qpos, geoms)
     return Replay(
         fps=motion.fps,
         geom_names=tuple(names) + tuple(f"{e[1]}_volume" for e in extra),
