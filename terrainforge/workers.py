@@ -21,6 +21,7 @@ from typing import Iterator, Sequence
 
 from terrainforge.corpus import ClipInput, Failure, Outcome, attempt
 from terrainforge.params import PipelineParams
+from terrainforge.threads import one_blas_thread, single_blas_thread
 
 BACKENDS = ("local", "ray")
 WORKER_RETRIES = 1
@@ -57,10 +58,11 @@ class InProcess:
         self.job, self.model = job, model
 
     def __enter__(self) -> "InProcess":
+        self._limiter = single_blas_thread()
         return self
 
     def __exit__(self, *exc) -> None:
-        pass
+        self._limiter.restore_original_limits()
 
     def results(self, clips: Sequence[ClipInput]) -> Iterator[Outcome]:
         j = self.job
@@ -76,6 +78,7 @@ _WORKER: dict = {}
 def _init_worker(job: Job, driver_pid: int) -> None:
     # Ctrl-C reaches the whole process group; only the driver reacts (and stops the workers).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    single_blas_thread()         # the pool runs clips in parallel (terrainforge.threads)
     from terrainforge.robot import load_robot
     _WORKER["job"], _WORKER["model"] = job, load_robot(job.robot, collision_only=True)
 
@@ -170,7 +173,7 @@ def _clip_files(clip: ClipInput) -> dict[str, bytes]:
 
 
 def _ray_work(model, job: Job, index: int, clip: ClipInput, files: dict[str, bytes]) -> Outcome:
-    with tempfile.TemporaryDirectory(prefix="terrainforge-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="terrainforge-") as tmp, one_blas_thread():
         for name, data in files.items():
             Path(tmp, name).write_bytes(data)
         local = replace(clip, path=Path(tmp, clip.path.name))

@@ -26,6 +26,7 @@ from terrainforge.bench.real import markdown as real_markdown
 from terrainforge.bench.real import show as show_real
 from terrainforge.bench.real import summarize as summarize_real
 from terrainforge.params import PipelineParams
+from terrainforge.threads import one_blas_thread, single_blas_thread
 
 REAL_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "motions"
 REAL_FPS = {"lafan1_g1": 30.0, "g1_moves": 60.0}
@@ -219,9 +220,11 @@ def _executor(workers: int):
     """Something with `submit(fn, *args)`: `workers` spawned processes (started with
     `WORKER_ENV`), or this process for one worker."""
     if workers == 1:
-        yield _InProcess()
+        with one_blas_thread():
+            yield _InProcess()
         return
-    with _environment(WORKER_ENV), ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+    with _environment(WORKER_ENV), ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
+                                                       initializer=single_blas_thread) as pool:
         yield pool
 
 
