@@ -132,6 +132,34 @@ def test_points_inside_the_robot_are_discarded(g1_model):
     assert len(kept) == 1 and np.allclose(kept.position[0], outside)
 
 
+def test_the_proxy_search_keeps_every_pair_deeper_than_the_limit(g1_model):
+    """Each proxy searched with its own reach less the limit: every (point, capsule) pair whose
+    signed distance is below -limit is among the pairs returned, points at exactly that depth
+    included, and far fewer pairs come back than the capsules' largest reach would give."""
+    from terrainforge.stages.penetration import ProxySearch
+
+    rep = replay(hop_onto(0.3), g1_model)
+    volume = RobotVolume.from_replay(rep, ("left_foot", "pelvis"), slice(40, 100))
+    rng = np.random.default_rng(5)
+    pick = rng.integers(0, len(volume.radius), 300)
+    t = rng.random((300, 1))
+    axis = volume.seg_b[pick] - volume.seg_a[pick]
+    side = np.cross(axis + 1e-9, rng.normal(size=(300, 3)))
+    side /= np.linalg.norm(side, axis=1, keepdims=True)
+    for limit in (0.0, 0.005, 0.01, 0.03):
+        depth = np.concatenate([rng.uniform(-0.05, 0.1, 200), np.full(100, limit)])  # inside by `depth`
+        points = volume.seg_a[pick] + t * axis + (volume.radius[pick] - depth)[:, None] * side
+        everything = np.repeat(np.arange(len(points)), len(volume.radius)), \
+            np.tile(np.arange(len(volume.radius)), len(points))
+        deep = volume.signed_distance(*everything, points) < -limit
+        want = set(zip(everything[0][deep], everything[1][deep]))
+        got = set(zip(*ProxySearch(volume).pairs(points, limit)))
+        assert len(want) > 50 and want <= got
+        centre = 0.5 * (volume.seg_a + volume.seg_b)
+        within = np.linalg.norm(points[everything[0]] - centre[everything[1]], axis=1) <= volume.reach
+        assert len(got) < 0.6 * within.sum()
+
+
 def test_a_support_the_robot_later_passes_through_is_discarded(g1_model):
     rep = replay(hop_onto(0.3), g1_model)       # the soles pass x = 0.5 at z = 0.55 mid-hop
     above_flight = [0.5, 0.1, 0.62]              # outside the robot, but its solid is flown through

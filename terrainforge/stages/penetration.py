@@ -9,8 +9,12 @@ Two tests, both against the robot's collision proxies at every replay frame:
   robot. A shin that pauses mid-stride and then swings forward through the space in front of it,
   or a foot held up in a kick and then lowered, had nothing to touch there.
 
-Culling: a KD-tree over the proxies' centres at all frames, searched against one over the points;
-exact capsule distances only for the pairs it returns.
+Culling: one KD-tree per proxy over its centres at the block's frames, searched against one over
+the points with that proxy's own reach less the tolerance (a point deeper than `limit` inside a
+capsule lies within half its length plus its radius less `limit` of its centre; a proxy no thicker
+than the tolerance is never entered); exact capsule distances only for the pairs it returns. The
+tests only set flags, so a contact found bad (by its point, a probe or an earlier block) is not
+searched again.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from terrainforge.links import HANDS, links_param
 from terrainforge.paramspec import param
@@ -33,6 +38,9 @@ POINT_CHUNK = 128
 # long clip is tested block by block with one block's volume and KD-tree in memory (about 4 KB a
 # frame); results do not depend on it
 VOLUME_FRAMES = 4096
+# added to each proxy's search radius over the exact bound (half length + radius - tolerance), for
+# the rounding of centres and distances: more pairs to test exactly, never fewer
+SEARCH_SLACK = 1e-6
 
 
 @dataclass(frozen=True)
@@ -63,15 +71,57 @@ class PenetrationParams:
     landing_margin: float = param(0.03, "how far beyond its point, in landing_window", unit="m", ge=0)
 
 
+class ProxySearch:
+    """One block's volume (`RobotVolume.from_replay`: frame-major, G proxies a frame) searched proxy
+    by proxy: a KD-tree per proxy over its centres, built when first searched."""
+
+    def __init__(self, volume: RobotVolume):
+        frames = int(volume.frame[-1]) - int(volume.frame[0]) + 1
+        self.volume, self.geoms = volume, len(volume.frame) // frames
+        assert self.geoms * frames == len(volume.frame)
+        seg_a = volume.seg_a.reshape(frames, self.geoms, 3)
+        seg_b = volume.seg_b.reshape(frames, self.geoms, 3)
+        self.radius = volume.radius[:self.geoms]
+        # the longest each proxy's segment gets in the block (they are rigid up to rounding)
+        self.half = 0.5 * np.linalg.norm(seg_b - seg_a, axis=2).max(axis=0)
+        self.centre = 0.5 * (seg_a + seg_b)
+        self.trees: list[cKDTree | None] = [None] * self.geoms
+
+    def tree(self, g: int) -> cKDTree:
+        if self.trees[g] is None:
+            self.trees[g] = cKDTree(self.centre[:, g])
+        return self.trees[g]
+
+    def pairs(self, points: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
+        """(point index, capsule index of the volume) of every pair in which the point may lie deeper
+        than `limit` inside the capsule (signed distance < -limit), in no particular order. A point
+        that deep lies within half + radius - limit of the centre; a proxy whose radius is at most
+        `limit` cannot be that deep into (its signed distance is never below -radius)."""
+        found_p, found_c = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
+        if len(points):
+            points_tree = cKDTree(points)
+            for g in np.flatnonzero(self.radius > limit):
+                reach = self.half[g] + self.radius[g] - limit + SEARCH_SLACK
+                found = points_tree.sparse_distance_matrix(self.tree(g), reach, output_type="ndarray")
+                found_p.append(found["i"].astype(np.intp))
+                found_c.append(found["j"].astype(np.intp) * self.geoms + g)
+        return np.concatenate(found_p), np.concatenate(found_c)
+
+
 def point_inside_robot(volume: RobotVolume, contacts: Contacts, margin: float, padding: int,
-                       landing: int = 0, landing_margin: float | None = None) -> np.ndarray:
+                       landing: int = 0, landing_margin: float | None = None,
+                       skip: np.ndarray | None = None, search: ProxySearch | None = None) -> np.ndarray:
     """Whether each contact point is inside the robot at some frame outside its own contact. In
     the `landing` frames before the contact, the contact's own link may lie up to `landing_margin`
-    beyond the point: a body landing on a support sinks into it at the impact and rebounds."""
+    beyond the point: a body landing on a support sinks into it at the impact and rebounds.
+    Contacts in `skip` (already found bad) are not tested and come back False."""
+    search = search or ProxySearch(volume)
     bad = np.zeros(len(contacts), bool)
-    for lo in range(0, len(contacts), POINT_CHUNK):
-        pi, ci = volume.pairs(contacts.position[lo:lo + POINT_CHUNK])
-        pi += lo
+    todo = np.arange(len(contacts)) if skip is None else np.flatnonzero(~skip)
+    for lo in range(0, len(todo), POINT_CHUNK):
+        chunk = todo[lo:lo + POINT_CHUNK]
+        pi, ci = search.pairs(contacts.position[chunk], margin)     # every limit is at least margin
+        pi = chunk[pi]
         depth = volume.signed_distance(pi, ci, contacts.position)
         during = (volume.frame[ci] >= contacts.first_frame[pi] - padding) & \
                  (volume.frame[ci] <= contacts.last_frame[pi] + padding)
@@ -106,14 +156,23 @@ def probe_points(contacts: Contacts, floor_z: float, params: PenetrationParams):
 
 
 def probe_inside_robot(volume: RobotVolume, contacts: Contacts, floor_z: float,
-                       params: PenetrationParams) -> np.ndarray:
-    """Whether the solid beyond each contact surface is entered by the robot at some frame."""
+                       params: PenetrationParams, skip: np.ndarray | None = None,
+                       search: ProxySearch | None = None) -> np.ndarray:
+    """Whether the solid beyond each contact surface is entered by the robot at some frame.
+    Contacts in `skip` (already found bad) are not tested and come back False; nor are the further
+    probes of a contact once one of its probes is found inside (the nearest depths come first)."""
+    search = search or ProxySearch(volume)
     owner, probes = probe_points(contacts, floor_z, params)
     bad = np.zeros(len(contacts), bool)
-    for lo in range(0, len(probes), POINT_CHUNK):
-        pi, ci = volume.pairs(probes[lo:lo + POINT_CHUNK])
-        pi += lo
-        bad[owner[pi[volume.signed_distance(pi, ci, probes) < -params.probe_margin]]] = True
+    done = bad.copy() if skip is None else skip.copy()
+    todo = np.flatnonzero(~done[owner])
+    while len(todo):
+        chunk, todo = todo[:POINT_CHUNK], todo[POINT_CHUNK:]
+        pi, ci = search.pairs(probes[chunk], params.probe_margin)
+        pi = chunk[pi]
+        hit = owner[pi[volume.signed_distance(pi, ci, probes) < -params.probe_margin]]
+        bad[hit] = done[hit] = True
+        todo = todo[~done[owner[todo]]]
     return bad
 
 
@@ -124,7 +183,13 @@ def filter_penetrating(contacts: Contacts, replay: Replay, floor_z: float,
     padding = int(round(params.span_padding * replay.fps))
     landing = int(round(params.landing_window * replay.fps))
     bad = np.zeros(len(contacts), bool)
-    for volume in RobotVolume.blocks(replay, contacts.link_names, VOLUME_FRAMES):
-        bad |= point_inside_robot(volume, contacts, params.margin, padding, landing, params.landing_margin)
-        bad |= probe_inside_robot(volume, contacts, floor_z, params)
+    T = replay.num_frames
+    for first in range(0, T, max(1, VOLUME_FRAMES)):
+        if bad.all():
+            break
+        volume = RobotVolume.from_replay(replay, contacts.link_names, slice(first, min(T, first + VOLUME_FRAMES)))
+        search = ProxySearch(volume)
+        bad |= point_inside_robot(volume, contacts, params.margin, padding, landing, params.landing_margin,
+                                  skip=bad, search=search)
+        bad |= probe_inside_robot(volume, contacts, floor_z, params, skip=bad, search=search)
     return contacts.subset(~bad)
