@@ -126,16 +126,44 @@ def _read_text(path: Path) -> str:
         raise _err(path, "file is not UTF-8 text", "a comma-separated text file") from None
 
 
-def _split_rows(path: Path, text: str) -> list[tuple[int, list[str]]]:
-    """(1-based line number, fields) for every non-blank line."""
+def _split_rows(path: Path, text: str, limit: int | None = None) -> list[tuple[int, list[str]]]:
+    """(1-based line number, fields) for every non-blank line (the first `limit` of them)."""
     rows = []
     for lineno, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
         if line:
             rows.append((lineno, [f.strip() for f in line.split(",")]))
+            if limit is not None and len(rows) == limit:
+                break
     if not rows:
         raise _err(path, "empty file", "comma-separated rows of numbers")
     return rows
+
+
+# printable ASCII, tab, line feed and carriage return: a text with any other character is not
+# given to the fast reader
+_PLAIN = bytes(range(0x20, 0x7F)) + b"\t\n\r"
+
+
+def _fast_numeric(text: str, ncols: int, after: int = 0) -> np.ndarray | None:
+    """The numbers of the non-blank lines after line `after` (1-based) when every one of them is
+    `ncols` comma-separated numbers, read by numpy's C reader; None for anything else, which the
+    line-by-line reader (`_split_rows`, `_parse_numeric`) then reads or names what is wrong with.
+    The C reader parses a number as float() does (CPython's correctly rounded strtod, without
+    float()'s digit underscores), so what it accepts the line-by-line reader accepts with the same
+    float64. It is given printable ASCII only (no line break but those str.splitlines finds, no
+    whitespace but what the fields' strip removes), and every non-blank line must come back as one
+    row of `ncols`."""
+    if not text.isascii() or text.encode("ascii").translate(None, _PLAIN):
+        return None
+    lines = [line for line in text.splitlines()[after:] if line.strip()]
+    if not lines:
+        return None
+    try:
+        data = np.loadtxt(lines, dtype=np.float64, delimiter=",", comments=None, ndmin=2)
+    except ValueError:
+        return None
+    return data if data.shape == (len(lines), ncols) else None
 
 
 def _parse_numeric(path: Path, rows: list[tuple[int, list[str]]], ncols: int, layout: str) -> np.ndarray:
@@ -163,12 +191,15 @@ def _looks_like_header(fields: list[str]) -> bool:
 
 
 def _load_unitree_csv(path: Path, fps: float | None) -> RawClip:
-    rows = _split_rows(path, _read_text(path))
-    lineno, first = rows[0]
-    if _looks_like_header(first):
-        raise _err(path, f"line {lineno} is a header: {','.join(first[:3])},...",
-                   f"{QPOS_DIM} numeric columns a row, no header ({_UNITREE_LAYOUT})")
-    data = _parse_numeric(path, rows, QPOS_DIM, _UNITREE_LAYOUT)
+    text = _read_text(path)
+    data = _fast_numeric(text, QPOS_DIM)
+    if data is None:
+        rows = _split_rows(path, text)
+        lineno, first = rows[0]
+        if _looks_like_header(first):
+            raise _err(path, f"line {lineno} is a header: {','.join(first[:3])},...",
+                       f"{QPOS_DIM} numeric columns a row, no header ({_UNITREE_LAYOUT})")
+        data = _parse_numeric(path, rows, QPOS_DIM, _UNITREE_LAYOUT)
     qpos = data.copy()
     qpos[:, 3:7] = _quat_xyzw_to_wxyz(data[:, 3:7])
     return _with_fps(path, qpos, fps, DEFAULT_CSV_FPS)
@@ -199,8 +230,8 @@ def is_bones_seed_header(fields: list[str]) -> bool:
 def _load_bones_seed_csv(path: Path, fps: float | None) -> RawClip:
     from scipy.spatial.transform import Rotation
 
-    rows = _split_rows(path, _read_text(path))
-    hline, header = rows[0]
+    text = _read_text(path)
+    hline, header = _split_rows(path, text, limit=1)[0]
     if not _looks_like_header(header):
         raise _err(path, f"line {hline} has no header", _BONES_LAYOUT)
     missing_root = [c for c in BONES_ROOT_POS + BONES_ROOT_ROT if c not in header]
@@ -209,10 +240,12 @@ def _load_bones_seed_csv(path: Path, fps: float | None) -> RawClip:
     if missing:
         more = f" and {len(missing) - 3} more" if len(missing) > 3 else ""
         raise _err(path, f"header lacks {', '.join(missing[:3])}{more}", _BONES_LAYOUT)
-    body = rows[1:]
-    if not body:
-        raise _err(path, "header but no data rows", _BONES_LAYOUT)
-    data = _parse_numeric(path, body, len(header), _BONES_LAYOUT)
+    data = _fast_numeric(text, len(header), after=hline)
+    if data is None:
+        body = _split_rows(path, text)[1:]
+        if not body:
+            raise _err(path, "header but no data rows", _BONES_LAYOUT)
+        data = _parse_numeric(path, body, len(header), _BONES_LAYOUT)
     pos_cm = data[:, [header.index(c) for c in BONES_ROOT_POS]]
     eul_deg = data[:, [header.index(c) for c in BONES_ROOT_ROT]]
     joints_deg = data[:, joint_cols]
@@ -220,7 +253,8 @@ def _load_bones_seed_csv(path: Path, fps: float | None) -> RawClip:
         bad = np.argwhere(~np.isfinite(block))
         if bad.size:
             r = int(bad[0, 0])
-            raise _err(path, f"non-finite {what} value on line {body[r][0]}, frame {r}",
+            lineno = _split_rows(path, text)[1 + r][0]
+            raise _err(path, f"non-finite {what} value on line {lineno}, frame {r}",
                        "finite numbers in every frame")
     n = data.shape[0]
     # Unit sanity on the raw file: it promises centimetres and degrees.

@@ -339,6 +339,37 @@ def test_bones_seed_in_metres_is_refused(tmp_path):
     expect_error(path, "looks like metres", "centimetres")
 
 
+def test_csv_numbers_are_floats_of_their_text_on_both_readers(tmp_path):
+    """The C reader (clean printable-ASCII rows) and the line-by-line reader it hands anything else
+    to read each number as float() of its stripped text, bit for bit: padded fields, CRLF and lone
+    CR line ends, blank lines, long mantissas, signed zeros, overflow and NaN; digit underscores
+    (float() reads them, the C reader does not) and a non-breaking space go line by line."""
+    from terrainforge import loaders
+    from terrainforge.loaders import read_raw
+
+    rng = np.random.default_rng(11)
+    tokens = [[repr(float(v)) for v in rng.normal(size=36)] for _ in range(6)]
+    tokens[0][7:12] = ["0.1000000000000000055511151231257827", "-0", " +.5 ", "1e400", "nan"]
+    tokens[1][8:11] = ["4.9e-324", "9007199254740993", "\t-2.5e-3"]
+    want = np.array([[float(t) for t in row] for row in tokens])
+    want[:, 3:7] = want[:, [6, 3, 4, 5]]
+    for name, end, odd, fast in (("lf", "\n", None, True), ("crlf", "\r\n", None, True),
+                                 ("cr", "\r", None, True), ("under", "\n", "1_000.5", False),
+                                 ("nbsp", "\n", "\xa02.5", False)):
+        rows = [list(row) for row in tokens]
+        if odd is not None:
+            rows[2][20] = odd
+        text = end.join([",".join(rows[0]), "", "   "] + [",".join(r) for r in rows[1:]]) + end
+        path = tmp_path / f"{name}.csv"
+        path.write_bytes(text.encode("utf-8"))
+        expect = want.copy()
+        if odd is not None:
+            expect[2, 20] = float(odd)
+        assert (loaders._fast_numeric(text, 36) is not None) == fast, name
+        qpos, fps, _ = read_raw(path)
+        assert fps == 30.0 and qpos.tobytes() == expect.tobytes(), name
+
+
 # ------------------------------------------------------------------------------------------
 # detection
 # ------------------------------------------------------------------------------------------
