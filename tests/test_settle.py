@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
 from terrainforge.stages.evidence import BoxFit, Contacts, RobotVolume
 from terrainforge.stages.settle import SettleParams, cheapest_moves, settle_box
@@ -19,7 +18,7 @@ def volume(capsules) -> RobotVolume:
     b = np.array([c[1] for c in capsules], float)
     r = np.array([c[2] for c in capsules], float)
     n = len(capsules)
-    return RobotVolume(a, b, r, np.arange(n), np.zeros(n, int), cKDTree((a + b) / 2), float(r.max()))
+    return RobotVolume(a, b, r, np.arange(n), np.zeros(n, int), float(r.max()))
 
 
 def box(center, half) -> BoxFit:

@@ -11,7 +11,6 @@ from dataclasses import dataclass, replace
 from typing import Callable
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from terrainforge.geometry import capsule_signed_distance, lowest_point
 
@@ -186,46 +185,27 @@ NEAR_BLOCK = 65536
 
 @dataclass(frozen=True)
 class RobotVolume:
-    """The robot's proxies at all frames (or a block of them), flattened to (T*G) capsules, with a
-    KD-tree on centres built when `pairs` first needs it (the box growth and settling need none)."""
+    """The robot's proxies at all frames (or a block of them), flattened to (T*G) capsules."""
 
     seg_a: np.ndarray
     seg_b: np.ndarray
     radius: np.ndarray
     frame: np.ndarray          # int32 (as `link`): two (T*G) index arrays of a long clip are large
     link: np.ndarray           # link group name index per flattened capsule (-1: none)
-    tree: cKDTree | None
     reach: float               # largest centre-to-surface distance of any proxy
 
     @classmethod
-    def from_replay(cls, replay: Replay, link_names: tuple[str, ...], frames: slice = slice(None),
-                    tree: bool = False) -> "RobotVolume":
+    def from_replay(cls, replay: Replay, link_names: tuple[str, ...], frames: slice = slice(None)) -> "RobotVolume":
         """The volume of the replay's frames `frames` (a slice; `frame` holds the clip's frame
-        numbers); `tree`: build the KD-tree now."""
+        numbers)."""
         first, stop, _ = frames.indices(replay.num_frames)
         seg_a, seg_b = replay.seg_a[first:stop], replay.seg_b[first:stop]
         T, G = seg_a.shape[:2]
         link_of_geom = np.array([link_names.index(l) if l in link_names else -1 for l in replay.geom_link])
         half = 0.5 * np.linalg.norm(replay.seg_b[0] - replay.seg_a[0], axis=1)
-        volume = cls(seg_a=seg_a.reshape(-1, 3), seg_b=seg_b.reshape(-1, 3), radius=np.tile(replay.radius, T),
-                     frame=np.repeat(np.arange(first, first + T, dtype=np.int32), G),
-                     link=np.tile(link_of_geom.astype(np.int32), T), tree=None,
-                     reach=float((half + replay.radius).max()))
-        return volume.with_tree() if tree else volume
-
-    @classmethod
-    def blocks(cls, replay: Replay, link_names: tuple[str, ...], frames: int):
-        """The volumes of consecutive blocks of at most `frames` frames, one at a time, each with its
-        KD-tree: a test that reduces over (point, capsule) pairs reads them block by block with the
-        memory of one block, however long the clip."""
-        T = replay.num_frames
-        for first in range(0, T, max(1, frames)):
-            yield cls.from_replay(replay, link_names, slice(first, min(T, first + frames)), tree=True)
-
-    def with_tree(self) -> "RobotVolume":
-        if self.tree is None:
-            object.__setattr__(self, "tree", cKDTree(0.5 * (self.seg_a + self.seg_b)))
-        return self
+        return cls(seg_a=seg_a.reshape(-1, 3), seg_b=seg_b.reshape(-1, 3), radius=np.tile(replay.radius, T),
+                   frame=np.repeat(np.arange(first, first + T, dtype=np.int32), G),
+                   link=np.tile(link_of_geom.astype(np.int32), T), reach=float((half + replay.radius).max()))
 
     def near_box(self, center: np.ndarray, rotation: np.ndarray, bound) -> tuple:
         """(index, a, b): the capsules whose segment's bounding box in the box frame (ends
@@ -245,16 +225,6 @@ class RobotVolume:
         if not index:
             return np.zeros(0, np.intp), np.zeros((0, 3)), np.zeros((0, 3))
         return np.concatenate(index), np.concatenate(out_a), np.concatenate(out_b)
-
-    def pairs(self, points: np.ndarray, extra: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """(point index, capsule index) of every capsule whose bounding sphere holds the point, in
-        no particular order (its users reduce over pairs). A dual-tree search, one array out: no
-        Python list per point."""
-        if len(points) == 0:
-            return np.zeros(0, int), np.zeros(0, int)
-        found = cKDTree(points).sparse_distance_matrix(self.with_tree().tree, self.reach + extra,
-                                                       output_type="ndarray")
-        return found["i"].astype(int), found["j"].astype(int)
 
     def signed_distance(self, point_index, capsule_index, points) -> np.ndarray:
         return capsule_signed_distance(points[point_index], self.seg_a[capsule_index],
