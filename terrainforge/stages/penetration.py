@@ -35,7 +35,7 @@ from terrainforge.stages.evidence import Contacts, Replay, RobotVolume
 # not depend on it
 POINT_CHUNK = 128
 # frames of the robot volume searched at once: the tests reduce over (point, capsule) pairs, so a
-# long clip is tested block by block with one block's volume and KD-tree in memory (about 4 KB a
+# long clip is tested block by block with one block's volume and KD-trees in memory (about 4 KB a
 # frame); results do not depend on it
 VOLUME_FRAMES = 4096
 # added to each proxy's search radius over the exact bound (half length + radius - tolerance), for
@@ -77,7 +77,7 @@ class ProxySearch:
 
     def __init__(self, volume: RobotVolume):
         frames = int(volume.frame[-1]) - int(volume.frame[0]) + 1
-        self.volume, self.geoms = volume, len(volume.frame) // frames
+        self.geoms = len(volume.frame) // frames
         assert self.geoms * frames == len(volume.frame)
         seg_a = volume.seg_a.reshape(frames, self.geoms, 3)
         seg_b = volume.seg_b.reshape(frames, self.geoms, 3)
