@@ -18,7 +18,7 @@ def volume(capsules) -> RobotVolume:
     b = np.array([c[1] for c in capsules], float)
     r = np.array([c[2] for c in capsules], float)
     n = len(capsules)
-    return RobotVolume(a, b, r, np.arange(n), np.zeros(n, int), float(r.max()))
+    return RobotVolume(a, b, r, np.arange(n), np.zeros(n, int))
 
 
 def box(center, half) -> BoxFit:

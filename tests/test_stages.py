@@ -156,7 +156,8 @@ def test_the_proxy_search_keeps_every_pair_deeper_than_the_limit(g1_model):
         got = set(zip(*ProxySearch(volume).pairs(points, limit)))
         assert len(want) > 50 and want <= got
         centre = 0.5 * (volume.seg_a + volume.seg_b)
-        within = np.linalg.norm(points[everything[0]] - centre[everything[1]], axis=1) <= volume.reach
+        largest_reach = (0.5 * np.linalg.norm(volume.seg_b - volume.seg_a, axis=1) + volume.radius).max()
+        within = np.linalg.norm(points[everything[0]] - centre[everything[1]], axis=1) <= largest_reach
         assert len(got) < 0.6 * within.sum()
 
 

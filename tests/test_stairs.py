@@ -90,7 +90,7 @@ def one_capsule_per_frame(capsules, link=0) -> RobotVolume:
     b = np.array([c[1] for c in capsules], float)
     r = np.array([c[2] for c in capsules], float)
     n = len(capsules)
-    return RobotVolume(a, b, r, np.arange(n), np.full(n, link), float(r.max()))
+    return RobotVolume(a, b, r, np.arange(n), np.full(n, link))
 
 
 def test_a_foot_overshooting_a_top_just_before_its_contact_does_not_lower_it():

@@ -204,7 +204,6 @@ class RobotVolume:
     radius: np.ndarray
     frame: np.ndarray          # int32 (as `link`): two (T*G) index arrays of a long clip are large
     link: np.ndarray           # link group name index per flattened capsule (-1: none)
-    reach: float               # largest centre-to-surface distance of any proxy
 
     @classmethod
     def from_replay(cls, replay: Replay, link_names: tuple[str, ...], frames: slice = slice(None)) -> "RobotVolume":
@@ -214,10 +213,9 @@ class RobotVolume:
         seg_a, seg_b = replay.seg_a[first:stop], replay.seg_b[first:stop]
         T, G = seg_a.shape[:2]
         link_of_geom = np.array([link_names.index(l) if l in link_names else -1 for l in replay.geom_link])
-        half = 0.5 * np.linalg.norm(replay.seg_b[0] - replay.seg_a[0], axis=1)
         return cls(seg_a=seg_a.reshape(-1, 3), seg_b=seg_b.reshape(-1, 3), radius=np.tile(replay.radius, T),
                    frame=np.repeat(np.arange(first, first + T, dtype=np.int32), G),
-                   link=np.tile(link_of_geom.astype(np.int32), T), reach=float((half + replay.radius).max()))
+                   link=np.tile(link_of_geom.astype(np.int32), T))
 
     def near_box(self, center: np.ndarray, rotation: np.ndarray, bound) -> tuple:
         """(index, a, b): the capsules whose segment's bounding box in the box frame (ends

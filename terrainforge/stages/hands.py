@@ -140,7 +140,7 @@ def volume_without(volume: RobotVolume, exempt: np.ndarray) -> RobotVolume:
         return volume
     a, b = volume.seg_a[keep], volume.seg_b[keep]
     return RobotVolume(seg_a=a, seg_b=b, radius=volume.radius[keep], frame=volume.frame[keep],
-                       link=volume.link[keep], reach=volume.reach)
+                       link=volume.link[keep])
 
 
 def bears_weight(members: np.ndarray, supports: Contacts, params: HandsParams = HandsParams()) -> bool:
