@@ -27,8 +27,8 @@ CLIP = REPO.parent / "shared" / "data" / "motions" / "lafan1_g1" / "walk1_subjec
 
 def child(path: str, limit: bool) -> None:
     if limit:
-        from terrainforge.threads import single_blas_thread
-        single_blas_thread()
+        from terrainforge.threads import one_blas_thread
+        one_blas_thread()
     from threadpoolctl import threadpool_info
     from terrainforge.loaders import load_motion
     from terrainforge.pipeline import annotate_motion

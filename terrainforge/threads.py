@@ -10,24 +10,12 @@ The results do not depend on the thread count (each output element is one thread
 
 from __future__ import annotations
 
-from contextlib import contextmanager
-
 import numpy  # noqa: F401  (threadpoolctl limits the libraries already loaded: numpy's BLAS,
 import scipy.linalg  # noqa: F401  and the one scipy ships)
 from threadpoolctl import threadpool_limits
 
 
-def single_blas_thread():
-    """Limit this process's BLAS libraries to one thread from now on; returns the limiter, whose
-    `restore_original_limits()` undoes it."""
+def one_blas_thread() -> threadpool_limits:
+    """Limit this process's BLAS libraries to one thread: from now on when called, for the block
+    when used as `with one_blas_thread():`; the limiter's `restore_original_limits()` undoes it."""
     return threadpool_limits(limits=1, user_api="blas")
-
-
-@contextmanager
-def one_blas_thread():
-    """The same for the duration of a `with` block."""
-    limiter = single_blas_thread()
-    try:
-        yield
-    finally:
-        limiter.restore_original_limits()

@@ -21,7 +21,7 @@ from typing import Iterator, Sequence
 
 from terrainforge.corpus import ClipInput, Failure, Outcome, attempt
 from terrainforge.params import PipelineParams
-from terrainforge.threads import one_blas_thread, single_blas_thread
+from terrainforge.threads import one_blas_thread
 
 BACKENDS = ("local", "ray")
 WORKER_RETRIES = 1
@@ -58,7 +58,7 @@ class InProcess:
         self.job, self.model = job, model
 
     def __enter__(self) -> "InProcess":
-        self._limiter = single_blas_thread()
+        self._limiter = one_blas_thread()
         return self
 
     def __exit__(self, *exc) -> None:
@@ -78,7 +78,7 @@ _WORKER: dict = {}
 def _init_worker(job: Job, driver_pid: int) -> None:
     # Ctrl-C reaches the whole process group; only the driver reacts (and stops the workers).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    single_blas_thread()         # the pool runs clips in parallel (terrainforge.threads)
+    one_blas_thread()         # the pool runs clips in parallel (terrainforge.threads)
     from terrainforge.robot import load_robot
     _WORKER["job"], _WORKER["model"] = job, load_robot(job.robot, collision_only=True)
 

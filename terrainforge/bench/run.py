@@ -26,7 +26,7 @@ from terrainforge.bench.real import markdown as real_markdown
 from terrainforge.bench.real import show as show_real
 from terrainforge.bench.real import summarize as summarize_real
 from terrainforge.params import PipelineParams
-from terrainforge.threads import one_blas_thread, single_blas_thread
+from terrainforge.threads import one_blas_thread
 
 REAL_DIR = Path(__file__).resolve().parents[3] / "shared" / "data" / "motions"
 REAL_FPS = {"lafan1_g1": 30.0, "g1_moves": 60.0}
@@ -224,7 +224,7 @@ def _executor(workers: int):
             yield _InProcess()
         return
     with _environment(WORKER_ENV), ProcessPoolExecutor(workers, mp_context=get_context("spawn"),
-                                                       initializer=single_blas_thread) as pool:
+                                                       initializer=one_blas_thread) as pool:
         yield pool
 
 
